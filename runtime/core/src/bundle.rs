@@ -1,0 +1,472 @@
+//! Opening, verifying and loading a model bundle.
+//!
+//! Verification runs in a fixed order so that nothing unverified is ever handed to ONNX Runtime or
+//! the tokenizer library: parse the manifest, check every role against its contract, hash every file,
+//! and only then open sessions and compare each real graph with its declared contract. Every problem
+//! found is collected, so `aeronav bundle verify` can list them all at once.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use ort::session::builder::GraphOptimizationLevel;
+use ort::session::Session;
+use ort::value::{TensorElementType, ValueType};
+use sha2::{Digest, Sha256};
+
+use crate::contract::{self, GraphTensor};
+use crate::error::{Error, Result};
+use crate::manifest::{DType, GraphSpec, Manifest, OptimizationLevel};
+use crate::ort_env;
+
+/// Threads ONNX Runtime uses inside one operator unless the manifest or caller says otherwise: the
+/// target computer has two cores.
+pub const DEFAULT_INTRA_THREADS: usize = 2;
+
+#[derive(Debug, Clone, Default)]
+pub struct LoadOptions {
+    /// ONNX Runtime library to load; see [`ort_env`] for the search order when `None`.
+    pub ort_library: Option<PathBuf>,
+    /// Overrides every graph's intra-op thread count.
+    pub intra_threads: Option<usize>,
+    /// Role → variant to use instead of the manifest's choice.
+    pub variants: BTreeMap<String, String>,
+}
+
+/// One problem found in a bundle. `Display` gives the one-line form `bundle verify` prints.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Problem {
+    pub bundle: PathBuf,
+    pub role: Option<String>,
+    pub file: Option<String>,
+    pub message: String,
+}
+
+impl std::fmt::Display for Problem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "bundle {}", self.bundle.display())?;
+        if let Some(role) = &self.role {
+            write!(f, ": role {role}")?;
+        }
+        if let Some(file) = &self.file {
+            write!(f, ": file {file}")?;
+        }
+        write!(f, ": {}", self.message)
+    }
+}
+
+/// A bundle whose manifest has been parsed; nothing else is trusted yet.
+#[derive(Debug, Clone)]
+pub struct Bundle {
+    pub dir: PathBuf,
+    pub manifest: Manifest,
+}
+
+/// A graph's place in the bundle after variant selection.
+#[derive(Debug, Clone)]
+pub struct GraphChoice {
+    pub role: String,
+    pub variant: Option<String>,
+    pub spec: GraphSpec,
+}
+
+/// A graph with its open ONNX Runtime session.
+pub struct LoadedGraph {
+    pub role: String,
+    pub variant: Option<String>,
+    pub spec: GraphSpec,
+    pub path: PathBuf,
+    /// `Session::run` needs exclusive access; navigators on several threads share the session.
+    pub session: Mutex<Session>,
+}
+
+/// A verified bundle with one session per graph.
+pub struct LoadedBundle {
+    pub bundle: Bundle,
+    pub graphs: BTreeMap<String, LoadedGraph>,
+}
+
+impl std::fmt::Debug for LoadedBundle {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LoadedBundle")
+            .field("dir", &self.bundle.dir)
+            .field("roles", &self.graphs.keys().collect::<Vec<_>>())
+            .finish()
+    }
+}
+
+impl Bundle {
+    pub fn open(dir: impl AsRef<Path>) -> Result<Bundle> {
+        let dir = dir.as_ref().to_path_buf();
+        if !dir.is_dir() {
+            return Err(Error::Manifest {
+                bundle: dir,
+                message: "expected a bundle directory containing manifest.json, found no such directory".into(),
+            });
+        }
+        let manifest = Manifest::read(&dir)?;
+        Ok(Bundle { dir, manifest })
+    }
+
+    fn problem(&self, role: Option<&str>, file: Option<&str>, message: impl Into<String>) -> Problem {
+        Problem {
+            bundle: self.dir.clone(),
+            role: role.map(str::to_string),
+            file: file.map(str::to_string),
+            message: message.into(),
+        }
+    }
+
+    /// The graphs that will be loaded, one per role, after `select` and the caller's overrides.
+    pub fn graph_choices(&self, overrides: &BTreeMap<String, String>) -> (Vec<GraphChoice>, Vec<Problem>) {
+        let mut problems = Vec::new();
+        let mut choices = Vec::new();
+        let m = &self.manifest;
+        for (role, variant) in m.select.iter().chain(overrides.iter()) {
+            if !m.variants.get(role).is_some_and(|v| v.contains_key(variant)) {
+                problems.push(self.problem(
+                    Some(role),
+                    None,
+                    format!(
+                        "variant `{variant}` selected, but the manifest's `variants.{role}` has [{}]",
+                        m.variants
+                            .get(role)
+                            .map(|v| v.keys().cloned().collect::<Vec<_>>().join(", "))
+                            .unwrap_or_default()
+                    ),
+                ));
+            }
+        }
+        let mut roles: Vec<&String> = m.graphs.keys().collect();
+        for role in m.variants.keys() {
+            if !roles.contains(&role) {
+                roles.push(role);
+            }
+        }
+        for role in roles {
+            if let Some((variant, spec)) = m.graph_for(role, overrides) {
+                choices.push(GraphChoice {
+                    role: role.clone(),
+                    variant: variant.map(str::to_string),
+                    spec: spec.clone(),
+                });
+            }
+        }
+        (choices, problems)
+    }
+
+    /// Every graph spec in the manifest, variants included, so that verification covers files that
+    /// are not selected right now.
+    fn all_graph_specs(&self) -> Vec<(String, Option<String>, &GraphSpec)> {
+        let mut out: Vec<_> = self
+            .manifest
+            .graphs
+            .iter()
+            .map(|(r, g)| (r.clone(), None, g))
+            .collect();
+        for (role, vs) in &self.manifest.variants {
+            for (name, g) in vs {
+                out.push((role.clone(), Some(name.clone()), g));
+            }
+        }
+        out
+    }
+
+    /// Resolves a file named by the manifest, refusing paths that leave the bundle directory.
+    pub fn file_path(&self, file: &str) -> std::result::Result<PathBuf, String> {
+        let p = Path::new(file);
+        if p.is_absolute() || p.components().any(|c| matches!(c, std::path::Component::ParentDir)) {
+            return Err(format!(
+                "expected a path inside the bundle directory, found `{file}`"
+            ));
+        }
+        Ok(self.dir.join(p))
+    }
+
+    /// Checks the manifest against the role contracts and every pinned file against its sha256,
+    /// without loading anything.
+    pub fn verify_files(&self) -> Vec<Problem> {
+        let mut problems = Vec::new();
+        let (_, mut selection) = self.graph_choices(&BTreeMap::new());
+        problems.append(&mut selection);
+        for (role, variant, spec) in self.all_graph_specs() {
+            let label = match &variant {
+                Some(v) => format!("{role} (variant {v})"),
+                None => role.clone(),
+            };
+            match contract::role_contract(&role) {
+                None => problems.push(self.problem(
+                    Some(&label),
+                    Some(&spec.file),
+                    format!("unknown role `{role}`; known roles: {}", contract::known_roles()),
+                )),
+                Some(c) => {
+                    for v in contract::check_role(c, &spec.inputs, &spec.outputs) {
+                        problems.push(self.problem(Some(&label), Some(&spec.file), format!("manifest contract: {v}")));
+                    }
+                }
+            }
+            if spec.intra_threads == Some(0) {
+                problems.push(self.problem(
+                    Some(&label),
+                    Some(&spec.file),
+                    "field `intra_threads`: expected at least 1, found 0",
+                ));
+            }
+            self.check_pinned(Some(&label), &spec.file, &spec.sha256, &mut problems);
+            for data in &spec.data_files {
+                self.check_pinned(Some(&label), &data.file, &data.sha256, &mut problems);
+            }
+        }
+        for (name, tok) in &self.manifest.tokenizers {
+            let label = format!("tokenizer {name}");
+            if self.check_pinned(None, &tok.file, &tok.sha256, &mut problems) {
+                if let Ok(path) = self.file_path(&tok.file) {
+                    if let Err(e) = tokenizers::Tokenizer::from_file(&path) {
+                        problems.push(self.problem(
+                            None,
+                            Some(&tok.file),
+                            format!("{label}: expected a tokenizer.json the tokenizers library can read: {e}"),
+                        ));
+                    }
+                }
+            }
+        }
+        for f in &self.manifest.files {
+            self.check_pinned(None, &f.file, &f.sha256, &mut problems);
+        }
+        problems
+    }
+
+    /// Returns true when the file exists and its hash matches.
+    fn check_pinned(&self, role: Option<&str>, file: &str, sha256: &str, problems: &mut Vec<Problem>) -> bool {
+        let path = match self.file_path(file) {
+            Ok(p) => p,
+            Err(e) => {
+                problems.push(self.problem(role, Some(file), e));
+                return false;
+            }
+        };
+        if !is_sha256_hex(sha256) {
+            problems.push(self.problem(
+                role,
+                Some(file),
+                format!("sha256: expected 64 lowercase hex digits, found `{sha256}`"),
+            ));
+            return false;
+        }
+        match sha256_file(&path) {
+            Err(e) => {
+                problems.push(self.problem(role, Some(file), format!("cannot read: {e}")));
+                false
+            }
+            Ok(found) if found != sha256 => {
+                problems.push(self.problem(
+                    role,
+                    Some(file),
+                    format!("sha256 mismatch: expected {sha256}, found {found}"),
+                ));
+                false
+            }
+            Ok(_) => true,
+        }
+    }
+
+    /// Full verification: files, then each selected and variant graph opened by ONNX Runtime and
+    /// compared with its declared contract. Sessions are dropped afterwards.
+    pub fn verify(&self, options: &LoadOptions) -> Vec<Problem> {
+        let mut problems = self.verify_files();
+        if !problems.is_empty() {
+            return problems;
+        }
+        let rt = match ort_env::runtime(options.ort_library.as_deref()) {
+            Ok(rt) => rt,
+            Err(e) => {
+                problems.push(self.problem(None, None, e.to_string()));
+                return problems;
+            }
+        };
+        for (role, variant, spec) in self.all_graph_specs() {
+            let label = match &variant {
+                Some(v) => format!("{role} (variant {v})"),
+                None => role.clone(),
+            };
+            if let Err(p) = self.open_checked(rt, &label, spec, options) {
+                problems.extend(p);
+            }
+        }
+        problems
+    }
+
+    fn open_checked(
+        &self,
+        rt: &ort_env::Runtime,
+        label: &str,
+        spec: &GraphSpec,
+        options: &LoadOptions,
+    ) -> std::result::Result<(PathBuf, Session), Vec<Problem>> {
+        let path = self
+            .file_path(&spec.file)
+            .map_err(|e| vec![self.problem(Some(label), Some(&spec.file), e)])?;
+        let threads = options
+            .intra_threads
+            .or(spec.intra_threads)
+            .unwrap_or(DEFAULT_INTRA_THREADS);
+        let session = open_session(rt, &path, spec.optimization_level, threads).map_err(|e| {
+            vec![self.problem(
+                Some(label),
+                Some(&spec.file),
+                format!("ONNX Runtime cannot load the graph: {e}"),
+            )]
+        })?;
+        let mut problems = Vec::new();
+        let inputs: Vec<GraphTensor> = session.inputs().iter().map(|o| graph_tensor(o.name(), o.dtype())).collect();
+        let outputs: Vec<GraphTensor> = session.outputs().iter().map(|o| graph_tensor(o.name(), o.dtype())).collect();
+        for v in contract::check_graph("input", &spec.inputs, &inputs)
+            .into_iter()
+            .chain(contract::check_graph("output", &spec.outputs, &outputs))
+        {
+            problems.push(self.problem(Some(label), Some(&spec.file), format!("graph: {v}")));
+        }
+        if problems.is_empty() {
+            Ok((path, session))
+        } else {
+            Err(problems)
+        }
+    }
+
+    /// Verifies the bundle and opens one session per selected graph.
+    pub fn load(self, options: &LoadOptions) -> Result<LoadedBundle> {
+        let mut problems = self.verify_files();
+        let (choices, mut selection) = self.graph_choices(&options.variants);
+        problems.append(&mut selection);
+        if !problems.is_empty() {
+            return Err(self.invalid(problems));
+        }
+        let rt = ort_env::runtime(options.ort_library.as_deref())?;
+        let mut graphs = BTreeMap::new();
+        for choice in choices {
+            match self.open_checked(rt, &choice.role, &choice.spec, options) {
+                Ok((path, session)) => {
+                    graphs.insert(
+                        choice.role.clone(),
+                        LoadedGraph {
+                            role: choice.role,
+                            variant: choice.variant,
+                            spec: choice.spec,
+                            path,
+                            session: Mutex::new(session),
+                        },
+                    );
+                }
+                Err(mut p) => problems.append(&mut p),
+            }
+        }
+        if !problems.is_empty() {
+            return Err(self.invalid(problems));
+        }
+        Ok(LoadedBundle { bundle: self, graphs })
+    }
+
+    fn invalid(&self, problems: Vec<Problem>) -> Error {
+        Error::BundleInvalid {
+            bundle: self.dir.clone(),
+            problems: problems.len(),
+            list: problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n"),
+        }
+    }
+}
+
+impl LoadedBundle {
+    pub fn graph(&self, role: &str) -> Result<&LoadedGraph> {
+        self.graphs.get(role).ok_or_else(|| Error::Role {
+            bundle: self.bundle.dir.clone(),
+            role: role.into(),
+            message: format!(
+                "expected the bundle to provide this role, found only [{}]",
+                self.graphs.keys().cloned().collect::<Vec<_>>().join(", ")
+            ),
+        })
+    }
+}
+
+/// Opens one ONNX Runtime session with aeronav's session options.
+pub fn open_session(
+    rt: &ort_env::Runtime,
+    path: &Path,
+    level: Option<OptimizationLevel>,
+    intra_threads: usize,
+) -> Result<Session> {
+    let level = match level.unwrap_or(OptimizationLevel::All) {
+        OptimizationLevel::Disable => GraphOptimizationLevel::Disable,
+        OptimizationLevel::Basic => GraphOptimizationLevel::Level1,
+        OptimizationLevel::Extended => GraphOptimizationLevel::Level2,
+        OptimizationLevel::All => GraphOptimizationLevel::All,
+    };
+    let ctx = || format!("opening {}", path.display());
+    Session::builder(&rt.environment)
+        .map_err(|e| Error::ort(ctx(), e))?
+        .with_optimization_level(level)
+        .map_err(|e| Error::ort(ctx(), e))?
+        .with_intra_threads(intra_threads)
+        .map_err(|e| Error::ort(ctx(), e))?
+        .with_inter_threads(1)
+        .map_err(|e| Error::ort(ctx(), e))?
+        .commit_from_file(path)
+        .map_err(|e| Error::ort(ctx(), e))
+}
+
+fn graph_tensor(name: &str, ty: &ValueType) -> GraphTensor {
+    match ty {
+        ValueType::Tensor { ty, shape, .. } => GraphTensor {
+            name: name.into(),
+            dtype: dtype_of(*ty),
+            dtype_text: format!("{ty:?}").to_lowercase(),
+            shape: shape.iter().copied().collect(),
+        },
+        other => GraphTensor {
+            name: name.into(),
+            dtype: None,
+            dtype_text: format!("{other}"),
+            shape: Vec::new(),
+        },
+    }
+}
+
+pub fn dtype_of(t: TensorElementType) -> Option<DType> {
+    Some(match t {
+        TensorElementType::Float32 => DType::Float32,
+        TensorElementType::Float16 => DType::Float16,
+        TensorElementType::Float64 => DType::Float64,
+        TensorElementType::Int64 => DType::Int64,
+        TensorElementType::Int32 => DType::Int32,
+        TensorElementType::Int8 => DType::Int8,
+        TensorElementType::Uint8 => DType::Uint8,
+        TensorElementType::Bool => DType::Bool,
+        _ => return None,
+    })
+}
+
+fn is_sha256_hex(s: &str) -> bool {
+    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+}
+
+/// Lowercase hex sha256 of a file, streamed so large weight files do not need to fit in memory.
+pub fn sha256_file(path: &Path) -> std::io::Result<String> {
+    let mut f = std::fs::File::open(path)?;
+    let mut hasher = Sha256::new();
+    let mut buf = vec![0u8; 1 << 20];
+    loop {
+        let n = f.read(&mut buf)?;
+        if n == 0 {
+            break;
+        }
+        hasher.update(&buf[..n]);
+    }
+    Ok(hex(&hasher.finalize()))
+}
+
+pub fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}

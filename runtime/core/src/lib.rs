@@ -1,0 +1,18 @@
+//! aeronav's runtime core.
+//!
+//! It opens model bundles (a directory with `manifest.json`, ONNX graphs, tokenizers and plugin
+//! configuration), verifies every pinned file, loads ONNX Runtime once per process, opens one session
+//! per graph and checks each graph against the contract of its role. Pipelines and generation build on
+//! the [`bundle::LoadedBundle`] this crate produces.
+
+pub mod bundle;
+pub mod contract;
+pub mod error;
+pub mod manifest;
+pub mod npy;
+pub mod ort_env;
+pub mod paths;
+
+pub use bundle::{Bundle, LoadOptions, LoadedBundle, Problem};
+pub use error::{Error, Result};
+pub use manifest::Manifest;

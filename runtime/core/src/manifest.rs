@@ -1,0 +1,221 @@
+//! The bundle manifest (`manifest.json`): which graph plays which role, with its file, checksum and IO
+//! contract; tokenizers; plugins chosen by id per kind with their configuration; generation settings
+//! and pipeline parameters. Unknown fields are errors so that a typo never silently changes behaviour.
+//! The format is documented in `models/README.md`.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::{Error, Result};
+
+/// The manifest schema this runtime reads.
+pub const SCHEMA_VERSION: u32 = 1;
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Manifest {
+    pub schema_version: u32,
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// Role → graph.
+    pub graphs: BTreeMap<String, GraphSpec>,
+    /// Role → variant name → graph that may replace the role's graph (e.g. another vision backbone).
+    #[serde(default)]
+    pub variants: BTreeMap<String, BTreeMap<String, GraphSpec>>,
+    /// Role → variant chosen by the manifest itself (the "manifest switch").
+    #[serde(default)]
+    pub select: BTreeMap<String, String>,
+    #[serde(default)]
+    pub tokenizers: BTreeMap<String, TokenizerSpec>,
+    #[serde(default)]
+    pub generation: Option<GenerationSpec>,
+    /// Plugin kind → the plugin picked by id for that kind (Nav2-style) and its configuration. Kept as
+    /// JSON here; the plugin host validates each entry when it loads the plugin.
+    #[serde(default)]
+    pub plugins: BTreeMap<String, serde_json::Value>,
+    /// Pipeline name → its parameters (read by the pipeline that has that name).
+    #[serde(default)]
+    pub pipelines: BTreeMap<String, serde_json::Value>,
+    /// Other files the bundle ships (training reports, licences), pinned like the graphs.
+    #[serde(default)]
+    pub files: Vec<FileSpec>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GraphSpec {
+    pub file: String,
+    pub sha256: String,
+    /// External-data files the graph reads (large weights live next to the graph).
+    #[serde(default)]
+    pub data_files: Vec<FileSpec>,
+    #[serde(default)]
+    pub optimization_level: Option<OptimizationLevel>,
+    #[serde(default)]
+    pub intra_threads: Option<usize>,
+    pub inputs: Vec<TensorSpec>,
+    pub outputs: Vec<TensorSpec>,
+    /// Image preprocessing, for graphs that take pixels.
+    #[serde(default)]
+    pub preprocess: Option<ImagePreprocess>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FileSpec {
+    pub file: String,
+    pub sha256: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum OptimizationLevel {
+    Disable,
+    Basic,
+    Extended,
+    All,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TensorSpec {
+    pub name: String,
+    pub dtype: DType,
+    pub shape: Vec<Dim>,
+}
+
+/// A dimension: a fixed size, or a symbol (`"batch"`, `"seq"`) that matches any size.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum Dim {
+    Fixed(i64),
+    Symbol(String),
+}
+
+impl std::fmt::Display for Dim {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Dim::Fixed(n) => write!(f, "{n}"),
+            Dim::Symbol(s) => f.write_str(s),
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum DType {
+    Float32,
+    Float16,
+    Float64,
+    Int64,
+    Int32,
+    Int8,
+    Uint8,
+    Bool,
+}
+
+impl std::fmt::Display for DType {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let s = serde_json::to_value(self).ok();
+        f.write_str(s.as_ref().and_then(|v| v.as_str()).unwrap_or("?"))
+    }
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ImagePreprocess {
+    pub width: u32,
+    pub height: u32,
+    /// Per-channel (RGB) mean and standard deviation in 0..255 pixel units: x' = (x − mean) / std.
+    pub mean: [f32; 3],
+    pub std: [f32; 3],
+    #[serde(default)]
+    pub resize_filter: ResizeFilter,
+}
+
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ResizeFilter {
+    Nearest,
+    #[default]
+    Bilinear,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TokenizerSpec {
+    pub file: String,
+    pub sha256: String,
+    #[serde(default)]
+    pub max_length: Option<usize>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct GenerationSpec {
+    /// Jinja-style chat template as shipped with the language model.
+    #[serde(default)]
+    pub chat_template: Option<String>,
+    #[serde(default)]
+    pub bos_token_id: Option<u32>,
+    #[serde(default)]
+    pub eos_token_ids: Vec<u32>,
+    #[serde(default)]
+    pub context_length: Option<usize>,
+    /// The prompt with which the navigator asks its commander a question.
+    #[serde(default)]
+    pub question_prompt: Option<String>,
+}
+
+impl Manifest {
+    /// Parses `manifest.json` text; errors name the JSON path of the offending field.
+    pub fn parse(bundle: &Path, text: &str) -> Result<Manifest> {
+        let de = &mut serde_json::Deserializer::from_str(text);
+        let manifest: Manifest = serde_path_to_error::deserialize(de).map_err(|e| {
+            let path = e.path().to_string();
+            let inner = e.into_inner();
+            let at = if path.is_empty() || path == "." {
+                String::new()
+            } else {
+                format!("field `{path}`: ")
+            };
+            Error::Manifest {
+                bundle: bundle.to_path_buf(),
+                message: format!("{at}{inner}"),
+            }
+        })?;
+        if manifest.schema_version != SCHEMA_VERSION {
+            return Err(Error::Manifest {
+                bundle: bundle.to_path_buf(),
+                message: format!(
+                    "field `schema_version`: expected {SCHEMA_VERSION}, found {}",
+                    manifest.schema_version
+                ),
+            });
+        }
+        Ok(manifest)
+    }
+
+    /// Reads and parses `DIR/manifest.json`.
+    pub fn read(bundle: &Path) -> Result<Manifest> {
+        let path = bundle.join("manifest.json");
+        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, "cannot read the bundle manifest", e))?;
+        Manifest::parse(bundle, &text)
+    }
+
+    /// The graph for `role`, after applying `select` and any override of the caller's.
+    pub fn graph_for<'a>(&'a self, role: &str, overrides: &'a BTreeMap<String, String>) -> Option<(Option<&'a str>, &'a GraphSpec)> {
+        let chosen = overrides.get(role).or_else(|| self.select.get(role));
+        match chosen {
+            Some(variant) => self
+                .variants
+                .get(role)
+                .and_then(|v| v.get(variant))
+                .map(|g| (Some(variant.as_str()), g)),
+            None => self.graphs.get(role).map(|g| (None, g)),
+        }
+    }
+}

@@ -1,0 +1,130 @@
+//! Finding and loading ONNX Runtime.
+//!
+//! aeronav links ONNX Runtime at run time (`ort`'s `load-dynamic`), so the workspace builds without the
+//! library and set-up can fetch it from the Python package index. The library is looked for, in order:
+//! an explicit path, `AERONAV_ORT_LIB`, the set-up cache, and next to the running binary. An explicit
+//! path that does not exist is an error: silently falling back would run a different library than the
+//! one the user asked for.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Mutex, OnceLock};
+
+use crate::error::{Error, Result};
+use crate::paths;
+
+const SETUP_HINT: &str = "Run `bash models/setup.sh` to fetch ONNX Runtime 1.31.1 into the cache, or point AERONAV_ORT_LIB at libonnxruntime.so.1.31.1";
+
+/// Where a candidate library path came from; reported in errors and by `bundle inspect`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LibrarySource {
+    Explicit,
+    Environment,
+    Cache,
+    NextToBinary,
+}
+
+impl std::fmt::Display for LibrarySource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            LibrarySource::Explicit => "explicit option",
+            LibrarySource::Environment => "AERONAV_ORT_LIB",
+            LibrarySource::Cache => "set-up cache",
+            LibrarySource::NextToBinary => "next to the binary",
+        })
+    }
+}
+
+/// The candidates in search order. Explicit and environment paths are mandatory when given.
+pub fn candidates(explicit: Option<&Path>) -> Vec<(LibrarySource, PathBuf)> {
+    let mut out = Vec::new();
+    if let Some(p) = explicit {
+        out.push((LibrarySource::Explicit, p.to_path_buf()));
+        return out;
+    }
+    if let Some(p) = std::env::var_os("AERONAV_ORT_LIB").filter(|v| !v.is_empty()) {
+        out.push((LibrarySource::Environment, PathBuf::from(p)));
+        return out;
+    }
+    out.push((LibrarySource::Cache, paths::cached_ort_library()));
+    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
+        out.push((LibrarySource::NextToBinary, dir.join(paths::ort_library_name())));
+        out.push((LibrarySource::NextToBinary, dir.join("libonnxruntime.so")));
+    }
+    out
+}
+
+/// Resolves which library file would be loaded, without loading it.
+pub fn resolve_library(explicit: Option<&Path>) -> Result<(LibrarySource, PathBuf)> {
+    let cands = candidates(explicit);
+    let tried = cands
+        .iter()
+        .map(|(s, p)| format!("{} ({s})", p.display()))
+        .collect::<Vec<_>>()
+        .join(", ");
+    for (source, path) in &cands {
+        if path.is_file() {
+            return Ok((*source, path.clone()));
+        }
+        if matches!(source, LibrarySource::Explicit | LibrarySource::Environment) {
+            return Err(Error::OrtLibrary {
+                message: format!("the path given by the {source} does not exist"),
+                tried,
+                hint: SETUP_HINT,
+            });
+        }
+    }
+    Err(Error::OrtLibrary {
+        message: "libonnxruntime was not found".into(),
+        tried,
+        hint: SETUP_HINT,
+    })
+}
+
+/// The process-wide environment and the library it was loaded from.
+pub struct Runtime {
+    pub environment: ort::environment::Environment,
+    pub library: PathBuf,
+    pub source: LibrarySource,
+    pub version: String,
+}
+
+static RUNTIME: OnceLock<Runtime> = OnceLock::new();
+static INIT_LOCK: Mutex<()> = Mutex::new(());
+
+/// Loads ONNX Runtime and creates the one environment this process will ever have (ONNX Runtime
+/// refuses a second one, even after the first is dropped). Later calls return the same runtime,
+/// whatever path they name.
+pub fn runtime(explicit: Option<&Path>) -> Result<&'static Runtime> {
+    if let Some(rt) = RUNTIME.get() {
+        return Ok(rt);
+    }
+    let _guard = INIT_LOCK.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(rt) = RUNTIME.get() {
+        return Ok(rt);
+    }
+    let (source, path) = resolve_library(explicit)?;
+    let builder = ort::init_from(&path).map_err(|e| Error::OrtLibrary {
+        message: e.to_string(),
+        tried: format!("{} ({source})", path.display()),
+        hint: SETUP_HINT,
+    })?;
+    let environment = builder
+        .with_name("aeronav")
+        .with_telemetry(false)
+        .build()
+        .map_err(|e| Error::ort("creating the ONNX Runtime environment", e))?;
+    let version = library_version(&path).unwrap_or_else(|| "unknown".into());
+    Ok(RUNTIME.get_or_init(|| Runtime {
+        environment,
+        library: path,
+        source,
+        version,
+    }))
+}
+
+/// The version is the library's own answer when it is loaded; the file name is what we can report
+/// otherwise.
+fn library_version(path: &Path) -> Option<String> {
+    let name = path.file_name()?.to_string_lossy().into_owned();
+    name.strip_prefix("libonnxruntime.so.").map(str::to_string)
+}
