@@ -1,0 +1,1 @@
+"""Parity references: independent numpy forwards and checks of the built graphs."""

@@ -1,0 +1,145 @@
+"""Greedy generation through the ONNX decoder (onnxruntime, KV cache) vs the numpy GGUF reference.
+
+    python models/builder/parity/check_decoder.py --bundle models/default --gguf PATH [--variant q4] [--max-new 16]
+
+Checks, exiting non-zero on any failure:
+  * token-for-token equality of greedy generation on chat-formatted and plain prompts
+    (for --variant q4 the first 8 tokens must match; 4-bit MatMulNBits accumulates differently);
+  * a batch of two left-padded rows gives the same last-token logits as each row alone
+    (attention_mask and position_ids handling);
+  * "What is the capital of France?" (chat) answers with Paris.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from builder.parity.gguf_reference import GgufReference, chat_prompt  # noqa: E402
+
+PROMPTS = (
+    ("chat", "What is the capital of France?"),
+    ("chat", "Give me three tips for flying a drone safely."),
+    ("chat", "Translate 'good morning' into Spanish."),
+    ("plain", "The quick brown fox"),
+    ("plain", "Once upon a time, in a small village,"),
+    ("plain", "1, 2, 3, 4, 5,"),
+)
+
+
+class OrtDecoder:
+    """Greedy generation with the bundle's decoder graph and its KV cache."""
+
+    def __init__(self, graph: Path, threads: int = 2):
+        import onnxruntime as ort
+
+        options = ort.SessionOptions()
+        options.intra_op_num_threads = threads
+        options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        self.session = ort.InferenceSession(str(graph), options, providers=["CPUExecutionProvider"])
+        self.past_names = [i.name for i in self.session.get_inputs() if i.name.startswith("past_key_values.")]
+        first = self.session.get_inputs()[3]
+        self.kv_heads, self.head_dim = first.shape[1], first.shape[3]
+
+    def empty_past(self, batch: int) -> dict:
+        return {n: np.zeros((batch, self.kv_heads, 0, self.head_dim), np.float32) for n in self.past_names}
+
+    def step(self, ids: np.ndarray, mask: np.ndarray, positions: np.ndarray, past: dict):
+        outputs = self.session.run(None, {"input_ids": ids, "attention_mask": mask, "position_ids": positions, **past})
+        names = [o.name for o in self.session.get_outputs()]
+        logits = outputs[0]
+        present = {n.replace("present.", "past_key_values."): v for n, v in zip(names[1:], outputs[1:])}
+        return logits, present
+
+    def greedy(self, prompt: list[int], max_new: int, stop_ids: set[int]) -> list[int]:
+        ids = np.asarray([prompt], np.int64)
+        mask = np.ones_like(ids)
+        positions = np.arange(len(prompt), dtype=np.int64)[None, :]
+        logits, past = self.step(ids, mask, positions, self.empty_past(1))
+        generated = []
+        while True:
+            token = int(np.argmax(logits[0, -1]))
+            generated.append(token)
+            if token in stop_ids or len(generated) >= max_new:
+                return generated
+            position = mask.shape[1]
+            mask = np.ones((1, position + 1), np.int64)
+            logits, past = self.step(np.asarray([[token]], np.int64), mask, np.asarray([[position]], np.int64), past)
+
+
+def left_padding_gap(decoder: OrtDecoder, a: list[int], b: list[int], pad_id: int) -> float:
+    """Max |logit| gap between a left-padded batch [a, b] and each row run alone, over prefill + one step."""
+    width = max(len(a), len(b))
+    ids = np.full((2, width), pad_id, np.int64)
+    mask = np.zeros((2, width), np.int64)
+    for row, seq in enumerate((a, b)):
+        ids[row, width - len(seq):] = seq
+        mask[row, width - len(seq):] = 1
+    positions = np.clip(np.cumsum(mask, axis=1) - 1, 0, None)
+    logits, past = decoder.step(ids, mask, positions, decoder.empty_past(2))
+    next_ids = np.argmax(logits[:, -1], axis=-1).reshape(2, 1)
+    mask2 = np.concatenate([mask, np.ones((2, 1), np.int64)], axis=1)
+    positions2 = positions[:, -1:] + 1
+    logits2, _ = decoder.step(next_ids, mask2, positions2, past)
+    gap = 0.0
+    for row, seq in enumerate((a, b)):
+        single, single_past = decoder.step(np.asarray([seq], np.int64), np.ones((1, len(seq)), np.int64),
+                                           np.arange(len(seq), dtype=np.int64)[None], decoder.empty_past(1))
+        single2, _ = decoder.step(next_ids[row:row + 1], np.ones((1, len(seq) + 1), np.int64),
+                                  np.asarray([[len(seq)]], np.int64), single_past)
+        gap = max(gap, float(np.abs(single[0, -1] - logits[row, -1]).max()),
+                  float(np.abs(single2[0, -1] - logits2[row, -1]).max()))
+    return gap
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--bundle", type=Path, required=True)
+    parser.add_argument("--gguf", type=Path, required=True)
+    parser.add_argument("--variant", default=None, help="decoder variant name in the manifest (e.g. q4)")
+    parser.add_argument("--max-new", type=int, default=16)
+    args = parser.parse_args()
+    from tokenizers import Tokenizer
+
+    manifest = json.loads((args.bundle / "manifest.json").read_text())
+    spec = manifest["variants"]["decoder"][args.variant] if args.variant else manifest["graphs"]["decoder"]
+    tokenizer = Tokenizer.from_file(str(args.bundle / manifest["tokenizers"]["decoder"]["file"]))
+    stop_ids = set(manifest["generation"]["eos_token_ids"])
+    decoder = OrtDecoder(args.bundle / spec["file"])
+    reference = GgufReference(args.gguf)
+    must_match = args.max_new if args.variant is None else 8
+    failures = []
+    started = time.time()
+    for kind, text in PROMPTS:
+        prompt = chat_prompt(text) if kind == "chat" else text
+        ids = tokenizer.encode(prompt, add_special_tokens=False).ids
+        expected = reference.greedy(ids, args.max_new, stop_ids)
+        found = decoder.greedy(ids, args.max_new, stop_ids)
+        same = found[:must_match] == expected[:must_match]
+        print(f"{'ok ' if same else 'MISMATCH'} [{kind}] {text!r} -> {tokenizer.decode(found, skip_special_tokens=True)!r}")
+        if not same:
+            print(f"    onnx      {found}\n    reference {expected}")
+            failures.append(text)
+        if kind == "chat" and "capital of France" in text and "Paris" not in tokenizer.decode(found):
+            failures.append("France answer lacks Paris")
+    a = tokenizer.encode(chat_prompt("Hi"), add_special_tokens=False).ids
+    b = tokenizer.encode("The weather today is", add_special_tokens=False).ids
+    gap = left_padding_gap(decoder, a, b, pad_id=2)
+    if gap > 1e-3:
+        failures.append(f"left padding changes logits by {gap:.2e}")
+    label = f"decoder{'.' + args.variant if args.variant else ''}"
+    print(f"{label}: {len(PROMPTS) - len([f for f in failures if f in [t for _, t in PROMPTS]])}/{len(PROMPTS)} prompts "
+          f"match the GGUF reference ({must_match} tokens compared), left-padding max logit gap {gap:.2e}, "
+          f"{time.time() - started:.1f}s -> {'PASS' if not failures else 'FAIL: ' + '; '.join(failures)}")
+    return 0 if not failures else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

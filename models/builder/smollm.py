@@ -1,0 +1,314 @@
+"""SmolLM2-135M-Instruct from its GGUF (llama architecture) to an ONNX decoder with a KV cache.
+
+Interface (the layout optimum and onnxruntime-genai use):
+  inputs  input_ids [batch, seq] int64, attention_mask [batch, total_seq] int64,
+          position_ids [batch, seq] int64,
+          past_key_values.{i}.key / .value [batch, kv_heads, past_seq, head_dim] float32
+  outputs logits [batch, seq, vocab] float32,
+          present.{i}.key / .value [batch, kv_heads, total_seq, head_dim] float32
+with total_seq = past_seq + seq. Slot j of the cache attends to slot k when k <= past_seq + j
+(causal over cache slots) and attention_mask[b, k] == 1 (left padding); RoPE uses position_ids,
+so a left-padded row passes position ids that start at 0 on its first real token.
+
+The rotary trap: llama.cpp's converter permutes the rows of Q and K inside each head so that
+rotary pairs are adjacent (interleaved). We un-permute them back to the Hugging Face half-split
+layout, so cached keys are exactly what a transformers/optimum export would cache.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import gguf
+import numpy as np
+import onnx
+
+from .onnx_graph import GraphBuilder
+
+
+class DecoderBuildError(ValueError):
+    pass
+
+
+@dataclass(frozen=True)
+class LlamaConfig:
+    layers: int
+    width: int
+    ffn: int
+    heads: int
+    kv_heads: int
+    head_dim: int
+    vocab: int
+    rms_eps: float
+    rope_base: float
+    context_length: int
+
+    @property
+    def group(self) -> int:
+        return self.heads // self.kv_heads
+
+
+def read_config(reader: gguf.GGUFReader) -> LlamaConfig:
+    def get(key):
+        field = reader.fields.get(key)
+        if field is None:
+            raise DecoderBuildError(f"GGUF metadata has no key {key!r}")
+        return field.contents()
+
+    arch = get("general.architecture")
+    if arch != "llama":
+        raise DecoderBuildError(f"general.architecture is {arch!r}, only 'llama' is handled")
+    width = int(get("llama.embedding_length"))
+    heads = int(get("llama.attention.head_count"))
+    head_dim = width // heads
+    rope_dims = int(get("llama.rope.dimension_count"))
+    if rope_dims != head_dim:
+        raise DecoderBuildError(f"partial rotary ({rope_dims} of {head_dim} dims) is not handled")
+    vocab_field = reader.fields.get("llama.vocab_size")
+    vocab = int(vocab_field.contents()) if vocab_field else len(get("tokenizer.ggml.tokens"))
+    return LlamaConfig(
+        layers=int(get("llama.block_count")),
+        width=width,
+        ffn=int(get("llama.feed_forward_length")),
+        heads=heads,
+        kv_heads=int(get("llama.attention.head_count_kv")),
+        head_dim=head_dim,
+        vocab=vocab,
+        rms_eps=float(get("llama.attention.layer_norm_rms_epsilon")),
+        rope_base=float(get("llama.rope.freq_base")),
+        context_length=int(get("llama.context_length")),
+    )
+
+
+def dequantised_tensors(reader: gguf.GGUFReader) -> dict[str, np.ndarray]:
+    """Every tensor as float32 in numpy order (GGUF dims reversed): linear weights are [out, in]."""
+    out = {}
+    for tensor in reader.tensors:
+        values = gguf.quants.dequantize(tensor.data, tensor.tensor_type)
+        shape = tuple(int(d) for d in reversed(tensor.shape.tolist()))
+        out[tensor.name] = np.ascontiguousarray(values.reshape(shape), dtype=np.float32)
+    return out
+
+
+def unpermute_rows(weight: np.ndarray, heads: int) -> np.ndarray:
+    """Undo llama.cpp's Q/K row permutation: interleaved rotary pairs -> half-split (HF) layout."""
+    rows, cols = weight.shape
+    head_dim = rows // heads
+    return np.ascontiguousarray(
+        weight.reshape(heads, head_dim // 2, 2, cols).swapaxes(1, 2).reshape(rows, cols)
+    )
+
+
+def rope_inv_freq(config: LlamaConfig) -> np.ndarray:
+    exponents = np.arange(0, config.head_dim, 2, dtype=np.float64) / config.head_dim
+    return (1.0 / (config.rope_base ** exponents)).astype(np.float32)
+
+
+def layer_names(i: int) -> dict[str, str]:
+    p = f"blk.{i}."
+    return {k: p + k + ".weight" for k in (
+        "attn_norm", "attn_q", "attn_k", "attn_v", "attn_output", "ffn_norm", "ffn_gate", "ffn_up", "ffn_down")}
+
+
+# --- linear layers: fp32 MatMul or 4-bit MatMulNBits ----------------------------------------------
+
+class Fp32Linear:
+    def __init__(self, g: GraphBuilder):
+        self.g = g
+
+    def __call__(self, x: str, name: str, weight: np.ndarray, raw=None) -> str:
+        return self.g.op("MatMul", [x, self.g.weight(name + ".weight_t", weight.T)], name=name)
+
+
+def q4_1_blocks(tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Raw Q4_1 blocks of a GGUF tensor: codes [rows, blocks, 32] uint8, scale d and min m [rows, blocks]."""
+    raw = np.asarray(tensor.data, dtype=np.uint8)
+    rows = raw.shape[0]
+    blocks = raw.reshape(rows, -1, 20)  # f16 d, f16 m, 16 bytes of nibbles
+    d = blocks[..., 0:2].copy().view(np.float16)[..., 0].astype(np.float32)
+    m = blocks[..., 2:4].copy().view(np.float16)[..., 0].astype(np.float32)
+    qs = blocks[..., 4:20]
+    codes = np.concatenate([qs & 0x0F, qs >> 4], axis=-1)  # element j < 16 in the low nibble of byte j
+    return codes, d, m
+
+
+class Q4Linear:
+    """com.microsoft MatMulNBits, block 32, taken losslessly from GGUF Q4_1 blocks.
+
+    Q4_1 dequantises as d * q + m; MatMulNBits as (q - zero_point) * scale, so with float
+    zero points zero_point = -m / d gives the same weights (blocks with d == 0 are constant m:
+    codes 0, zero_point -1, scale m).
+    """
+
+    BLOCK = 32
+
+    def __init__(self, g: GraphBuilder):
+        self.g = g
+
+    def __call__(self, x: str, name: str, weight: np.ndarray, raw=None) -> str:
+        if raw is None:
+            return Fp32Linear(self.g)(x, name, weight)
+        codes, d, m = raw
+        rows, blocks, _ = codes.shape
+        scale = d.copy()
+        zero = np.zeros_like(d)
+        nonzero = d != 0
+        zero[nonzero] = -m[nonzero] / d[nonzero]
+        constant = ~nonzero
+        codes = codes.copy()
+        codes[constant] = 0
+        zero[constant] = -1.0
+        scale[constant] = m[constant]
+        packed = (codes[..., 0::2] | (codes[..., 1::2] << 4)).astype(np.uint8)  # low nibble first along K
+        n, k = weight.shape
+        if (rows, blocks * self.BLOCK) != (n, k):
+            raise DecoderBuildError(f"{name}: Q4_1 blocks {codes.shape} do not match weight {weight.shape}")
+        return self.g.op(
+            "MatMulNBits",
+            [x, self.g.weight(name + ".qweight", packed), self.g.weight(name + ".scales", scale.reshape(-1)),
+             self.g.weight(name + ".zero_points", zero.reshape(-1))],
+            name=name, domain="com.microsoft", K=k, N=n, bits=4, block_size=self.BLOCK,
+        )
+
+
+# --- graph -----------------------------------------------------------------------------------------
+
+def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
+    """Manifest input/output specs, in graph order."""
+    kv = ["batch", config.kv_heads, "past_seq", config.head_dim]
+    inputs = [
+        {"name": "input_ids", "dtype": "int64", "shape": ["batch", "seq"]},
+        {"name": "attention_mask", "dtype": "int64", "shape": ["batch", "total_seq"]},
+        {"name": "position_ids", "dtype": "int64", "shape": ["batch", "seq"]},
+    ]
+    outputs = [{"name": "logits", "dtype": "float32", "shape": ["batch", "seq", config.vocab]}]
+    for i in range(config.layers):
+        for part in ("key", "value"):
+            inputs.append({"name": f"past_key_values.{i}.{part}", "dtype": "float32", "shape": kv})
+            outputs.append({"name": f"present.{i}.{part}", "dtype": "float32",
+                            "shape": ["batch", config.kv_heads, "total_seq", config.head_dim]})
+    return inputs, outputs
+
+
+def build_decoder(reader: gguf.GGUFReader, quantised: bool = False) -> tuple[onnx.ModelProto, LlamaConfig]:
+    config = read_config(reader)
+    weights = dequantised_tensors(reader)
+    raw_tensors = {t.name: t for t in reader.tensors}
+    if "output.weight" in weights:
+        raise DecoderBuildError("GGUF has a separate output.weight; this builder assumes tied embeddings")
+    g = GraphBuilder("smollm2_decoder")
+    linear = Q4Linear(g) if quantised else Fp32Linear(g)
+    c = config
+    f32 = np.float32
+
+    in_specs, out_specs = io_specs(config)
+    for spec in in_specs:
+        g.input(spec["name"], spec["dtype"], spec["shape"])
+
+    embed = g.weight("token_embd.weight", weights["token_embd.weight"])
+    hidden = g.op("Gather", [embed, "input_ids"], name="embed_tokens", axis=0)
+
+    # Cache-slot causal mask combined with the padding mask, as an additive bias [B, 1, 1, S, T].
+    seq_len = g.op("Shape", ["input_ids"], name="seq_len", start=1, end=2)
+    past_len = g.op("Shape", ["past_key_values.0.key"], name="past_len", start=2, end=3)
+    total_len = g.op("Add", [seq_len, past_len], name="total_len")
+    zero, one = g.const(0), g.const(1)
+    key_slots = g.op("Range", [zero, g.op("Squeeze", [total_len, g.const([0])]), one], name="key_slots")
+    query_slots = g.op("Add", [g.op("Range", [zero, g.op("Squeeze", [seq_len, g.const([0])]), one], name="query_range"),
+                               past_len], name="query_slots")
+    causal = g.op("LessOrEqual", [key_slots, g.op("Unsqueeze", [query_slots, g.const([1])])], name="causal")  # [S, T]
+    padding = g.op("Cast", ["attention_mask"], name="mask_bool", to=onnx.TensorProto.BOOL)
+    padding = g.op("Unsqueeze", [padding, g.const([1, 2, 3])], name="mask_5d")  # [B, 1, 1, 1, T]
+    allowed = g.op("And", [padding, causal], name="allowed")  # [B, 1, 1, S, T]
+    bias = g.op("Where", [allowed, g.const(0.0, f32), g.const(np.finfo(np.float32).min, f32)], name="attn_bias")
+
+    # RoPE tables from position_ids: cos/sin [B, 1, S, head_dim] (half-split layout).
+    positions = g.op("Cast", ["position_ids"], name="positions_f", to=onnx.TensorProto.FLOAT)
+    angles = g.op("Mul", [g.op("Unsqueeze", [positions, g.const([2])]), g.weight("rope_inv_freq", rope_inv_freq(c))],
+                  name="rope_angles")
+    angles = g.op("Concat", [angles, angles], name="rope_angles_full", axis=-1)
+    cos = g.op("Unsqueeze", [g.op("Cos", [angles], name="rope_cos"), g.const([1])])
+    sin = g.op("Unsqueeze", [g.op("Sin", [angles], name="rope_sin"), g.const([1])])
+    half = c.head_dim // 2
+
+    def rms_norm(x: str, weight_name: str, name: str) -> str:
+        squared = g.op("Pow", [x, g.const(2.0, f32)], name=name + "_sq")
+        variance = g.op("ReduceMean", [squared], name=name + "_mean", axes=[-1], keepdims=1)
+        denom = g.op("Sqrt", [g.op("Add", [variance, g.const(c.rms_eps, f32)], name=name + "_eps")], name=name + "_sqrt")
+        normed = g.op("Div", [x, denom], name=name + "_div")
+        return g.op("Mul", [normed, g.weight(weight_name, weights[weight_name])], name=name)
+
+    def rotate(x: str, name: str) -> str:
+        first, second = g.op("Split", [x, g.const([half, half])], name=name + "_split", outputs=2, axis=-1)
+        rotated = g.op("Concat", [g.op("Neg", [second], name=name + "_neg"), first], name=name + "_rot", axis=-1)
+        return g.op("Add", [g.op("Mul", [x, cos], name=name + "_cos"), g.op("Mul", [rotated, sin], name=name + "_sin")],
+                    name=name)
+
+    def raw_of(name):
+        if not quantised:
+            return None
+        tensor = raw_tensors[name]
+        return q4_1_blocks(tensor) if tensor.tensor_type == gguf.GGMLQuantizationType.Q4_1 else None
+
+    scale = f32(1.0 / np.sqrt(c.head_dim))
+    for i in range(c.layers):
+        n = layer_names(i)
+        p = f"layers.{i}."
+        x = rms_norm(hidden, n["attn_norm"], p + "input_norm")
+        wq = unpermute_rows(weights[n["attn_q"]], c.heads)
+        wk = unpermute_rows(weights[n["attn_k"]], c.kv_heads)
+        raw_q, raw_k = raw_of(n["attn_q"]), raw_of(n["attn_k"])
+        if raw_q is not None:
+            raw_q = tuple(unpermute_rows(a.reshape(a.shape[0], -1), c.heads).reshape(a.shape) for a in raw_q)
+            raw_k = tuple(unpermute_rows(a.reshape(a.shape[0], -1), c.kv_heads).reshape(a.shape) for a in raw_k)
+        q = linear(x, p + "q_proj", wq, raw_q)
+        k = linear(x, p + "k_proj", wk, raw_k)
+        v = linear(x, p + "v_proj", weights[n["attn_v"]], raw_of(n["attn_v"]))
+        q = g.op("Transpose", [g.op("Reshape", [q, g.const([0, 0, c.heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "q_heads")
+        k = g.op("Transpose", [g.op("Reshape", [k, g.const([0, 0, c.kv_heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "k_heads")
+        v = g.op("Transpose", [g.op("Reshape", [v, g.const([0, 0, c.kv_heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "v_heads")
+        q = rotate(q, p + "q_rope")
+        k = rotate(k, p + "k_rope")
+        present_k = g.op("Concat", [f"past_key_values.{i}.key", k], name=p + "present_k", out=f"present.{i}.key", axis=2)
+        present_v = g.op("Concat", [f"past_key_values.{i}.value", v], name=p + "present_v", out=f"present.{i}.value", axis=2)
+        # GQA without copying the cache: query heads h = kv * group + r share kv head `kv`.
+        q = g.op("Mul", [q, g.const(scale, f32)], name=p + "q_scaled")
+        q = g.op("Reshape", [q, g.const([0, c.kv_heads, c.group, -1, c.head_dim])], name=p + "q_groups")
+        k_t = g.op("Unsqueeze", [g.op("Transpose", [present_k], perm=[0, 1, 3, 2], name=p + "k_t"), g.const([2])])
+        scores = g.op("MatMul", [q, k_t], name=p + "scores")  # [B, kv, group, S, T]
+        probs = g.op("Softmax", [g.op("Add", [scores, bias], name=p + "masked")], name=p + "probs", axis=-1)
+        context = g.op("MatMul", [probs, g.op("Unsqueeze", [present_v, g.const([2])])], name=p + "context")
+        context = g.op("Reshape", [context, g.const([0, c.heads, -1, c.head_dim])], name=p + "context_heads")
+        context = g.op("Transpose", [context], perm=[0, 2, 1, 3], name=p + "context_seq")
+        context = g.op("Reshape", [context, g.const([0, 0, c.width])], name=p + "context_flat")
+        attn = linear(context, p + "o_proj", weights[n["attn_output"]], raw_of(n["attn_output"]))
+        hidden = g.op("Add", [hidden, attn], name=p + "attn_residual")
+
+        x = rms_norm(hidden, n["ffn_norm"], p + "post_attention_norm")
+        gate = linear(x, p + "gate_proj", weights[n["ffn_gate"]], raw_of(n["ffn_gate"]))
+        up = linear(x, p + "up_proj", weights[n["ffn_up"]], raw_of(n["ffn_up"]))
+        act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
+        down = linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
+        hidden = g.op("Add", [hidden, down], name=p + "ffn_residual")
+
+    hidden = rms_norm(hidden, "output_norm.weight", "final_norm")
+    flat = g.op("Reshape", [hidden, g.const([-1, c.width])], name="final_flat")
+    logits = g.op("Gemm", [flat, embed], name="lm_head", transB=1)  # tied: reuse the embedding matrix
+    logits_shape = g.op("Concat", [g.op("Shape", ["input_ids"], name="ids_shape"), g.const([c.vocab])], name="logits_shape", axis=0)
+    g.op("Reshape", [logits, logits_shape], name="logits_3d", out="logits")
+
+    for spec in out_specs:
+        g.outputs.append(onnx.helper.make_tensor_value_info(
+            spec["name"], onnx.TensorProto.FLOAT, spec["shape"]))
+    extra = {"com.microsoft": 1} if quantised else None
+    doc = "SmolLM2-135M-Instruct decoder with KV cache, converted from GGUF Q4_1 (aeronav builder)"
+    return g.model(extra_opsets=extra, doc=doc + (" — 4-bit MatMulNBits" if quantised else " — fp32")), config
+
+
+def save_with_external_data(model: onnx.ModelProto, path: Path, data_name: str) -> None:
+    data_path = path.parent / data_name
+    if data_path.exists():
+        data_path.unlink()  # onnx appends to an existing data file
+    onnx.save_model(model, str(path), save_as_external_data=True, all_tensors_to_one_file=True,
+                    location=data_name, size_threshold=1024, convert_attribute=False)
