@@ -12,7 +12,9 @@ pub mod manifest;
 pub mod npy;
 pub mod ort_env;
 pub mod paths;
+pub mod tensor;
 
 pub use bundle::{Bundle, LoadOptions, LoadedBundle, Problem};
 pub use error::{Error, Result};
 pub use manifest::Manifest;
+pub use tensor::{Tensor, TensorData};
