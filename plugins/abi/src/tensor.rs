@@ -268,7 +268,7 @@ impl<'a> TensorView<'a> {
                 return fail(TensorProblem::NullData(raw.byte_len));
             }
             let addr = raw.data as usize;
-            if addr % dtype.size() != 0 {
+            if addr & (dtype.size() - 1) != 0 {
                 return fail(TensorProblem::Misaligned {
                     addr,
                     align: dtype.size(),
