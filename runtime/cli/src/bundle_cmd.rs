@@ -26,7 +26,10 @@ pub enum BundleCommand {
     },
 }
 
-pub fn run(cmd: &BundleCommand, ort_lib: Option<&Path>) -> Result<ExitCode, Box<dyn std::error::Error>> {
+pub fn run(
+    cmd: &BundleCommand,
+    ort_lib: Option<&Path>,
+) -> Result<ExitCode, Box<dyn std::error::Error>> {
     match cmd {
         BundleCommand::Verify { dir } => verify(dir, ort_lib),
         BundleCommand::Inspect { dir, json } => inspect(dir, *json),
@@ -81,13 +84,17 @@ fn inspect(dir: &Path, as_json: bool) -> Result<ExitCode, Box<dyn std::error::Er
     let bundle = Bundle::open(dir)?;
     let m = &bundle.manifest;
     let mut graphs = Vec::new();
-    let all = m
-        .graphs
-        .iter()
-        .map(|(r, g)| (r, None, g))
-        .chain(m.variants.iter().flat_map(|(r, vs)| vs.iter().map(move |(v, g)| (r, Some(v), g))));
+    let all = m.graphs.iter().map(|(r, g)| (r, None, g)).chain(
+        m.variants
+            .iter()
+            .flat_map(|(r, vs)| vs.iter().map(move |(v, g)| (r, Some(v), g))),
+    );
     for (role, variant, g) in all {
-        let data: u64 = g.data_files.iter().filter_map(|d| file_size(dir, &d.file)).sum();
+        let data: u64 = g
+            .data_files
+            .iter()
+            .filter_map(|d| file_size(dir, &d.file))
+            .sum();
         graphs.push(json!({
             "role": role,
             "variant": variant,
@@ -114,7 +121,12 @@ fn inspect(dir: &Path, as_json: bool) -> Result<ExitCode, Box<dyn std::error::Er
         println!("{}", serde_json::to_string_pretty(&out)?);
         return Ok(ExitCode::SUCCESS);
     }
-    println!("bundle {} — {} (schema {})", dir.display(), m.name, m.schema_version);
+    println!(
+        "bundle {} — {} (schema {})",
+        dir.display(),
+        m.name,
+        m.schema_version
+    );
     if !m.description.is_empty() {
         println!("  {}", m.description);
     }
@@ -122,13 +134,25 @@ fn inspect(dir: &Path, as_json: bool) -> Result<ExitCode, Box<dyn std::error::Er
         .graphs
         .iter()
         .map(|(r, g)| (r.clone(), g))
-        .chain(m.variants.iter().flat_map(|(r, vs)| vs.iter().map(move |(v, g)| (format!("{r} [variant {v}]"), g))));
+        .chain(m.variants.iter().flat_map(|(r, vs)| {
+            vs.iter()
+                .map(move |(v, g)| (format!("{r} [variant {v}]"), g))
+        }));
     for (label, g) in all {
-        let bytes = file_size(dir, &g.file).unwrap_or(0) + g.data_files.iter().filter_map(|d| file_size(dir, &d.file)).sum::<u64>();
+        let bytes = file_size(dir, &g.file).unwrap_or(0)
+            + g.data_files
+                .iter()
+                .filter_map(|d| file_size(dir, &d.file))
+                .sum::<u64>();
         println!("\n  {label}: {} ({:.1} MB)", g.file, bytes as f64 / 1e6);
         for (side, ts) in [("in ", &g.inputs), ("out", &g.outputs)] {
             for t in ts.iter().take(8) {
-                println!("    {side} {:<28} {:<8} {}", t.name, t.dtype.to_string(), format_shape(&t.shape));
+                println!(
+                    "    {side} {:<28} {:<8} {}",
+                    t.name,
+                    t.dtype.to_string(),
+                    format_shape(&t.shape)
+                );
             }
             if ts.len() > 8 {
                 println!("    {side} … and {} more", ts.len() - 8);
@@ -144,7 +168,10 @@ fn inspect(dir: &Path, as_json: bool) -> Result<ExitCode, Box<dyn std::error::Er
     if !m.plugins.is_empty() {
         println!("\n  plugins:");
         for (kind, p) in &m.plugins {
-            println!("    {kind}: {}", p.get("id").and_then(|v| v.as_str()).unwrap_or("?"));
+            println!(
+                "    {kind}: {}",
+                p.get("id").and_then(|v| v.as_str()).unwrap_or("?")
+            );
         }
     }
     Ok(ExitCode::SUCCESS)

@@ -7,7 +7,10 @@ use std::process::{Command, Output};
 use sha2::{Digest, Sha256};
 
 fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..").canonicalize().unwrap()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .canonicalize()
+        .unwrap()
 }
 
 fn tiny_bundle() -> PathBuf {
@@ -21,7 +24,10 @@ fn tiny_bundle() -> PathBuf {
 }
 
 fn aeronav(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aeronav")).args(args).output().unwrap()
+    Command::new(env!("CARGO_BIN_EXE_aeronav"))
+        .args(args)
+        .output()
+        .unwrap()
 }
 
 fn stderr(o: &Output) -> String {
@@ -39,12 +45,16 @@ fn copy_of_tiny() -> tempfile::TempDir {
 }
 
 fn sha256_hex(bytes: &[u8]) -> String {
-    Sha256::digest(bytes).iter().map(|b| format!("{b:02x}")).collect()
+    Sha256::digest(bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 fn edit_manifest(dir: &Path, f: impl FnOnce(&mut serde_json::Value)) {
     let path = dir.join("manifest.json");
-    let mut m: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    let mut m: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
     f(&mut m);
     std::fs::write(&path, serde_json::to_string_pretty(&m).unwrap()).unwrap();
 }
@@ -72,9 +82,18 @@ fn one_changed_byte_in_a_graph_is_a_sha256_mismatch_naming_role_and_file() {
     let out = verify(tmp.path());
     assert!(!out.status.success());
     let err = stderr(&out);
-    let line = err.lines().find(|l| l.contains("sha256 mismatch")).unwrap_or_else(|| panic!("{err}"));
-    assert!(line.contains("role heads") && line.contains("file heads.onnx"), "{line}");
-    assert!(line.contains(&format!("found {}", sha256_hex(&bytes))), "{line}");
+    let line = err
+        .lines()
+        .find(|l| l.contains("sha256 mismatch"))
+        .unwrap_or_else(|| panic!("{err}"));
+    assert!(
+        line.contains("role heads") && line.contains("file heads.onnx"),
+        "{line}"
+    );
+    assert!(
+        line.contains(&format!("found {}", sha256_hex(&bytes))),
+        "{line}"
+    );
     assert!(err.contains("1 problem(s)"), "{err}");
 }
 
@@ -97,7 +116,10 @@ fn a_renamed_graph_input_is_reported_against_the_contract() {
             && err.contains("[pixel_valuez]"),
         "{err}"
     );
-    assert!(err.contains("input `pixel_valuez`: expected only the tensors the manifest declares"), "{err}");
+    assert!(
+        err.contains("input `pixel_valuez`: expected only the tensors the manifest declares"),
+        "{err}"
+    );
 }
 
 fn replace_all(haystack: &[u8], from: &[u8], to: &[u8]) -> Vec<u8> {
@@ -119,18 +141,26 @@ fn replace_all(haystack: &[u8], from: &[u8], to: &[u8]) -> Vec<u8> {
 fn a_missing_manifest_field_is_named() {
     let tmp = copy_of_tiny();
     edit_manifest(tmp.path(), |m| {
-        m["graphs"]["projector"].as_object_mut().unwrap().remove("sha256");
+        m["graphs"]["projector"]
+            .as_object_mut()
+            .unwrap()
+            .remove("sha256");
     });
     let out = verify(tmp.path());
     assert!(!out.status.success());
     let err = stderr(&out);
-    assert!(err.contains("manifest.json: field `graphs.projector`: missing field `sha256`"), "{err}");
+    assert!(
+        err.contains("manifest.json: field `graphs.projector`: missing field `sha256`"),
+        "{err}"
+    );
 }
 
 #[test]
 fn a_manifest_field_of_the_wrong_type_is_named() {
     let tmp = copy_of_tiny();
-    edit_manifest(tmp.path(), |m| m["graphs"]["sta"]["inputs"][0]["shape"] = "steps".into());
+    edit_manifest(tmp.path(), |m| {
+        m["graphs"]["sta"]["inputs"][0]["shape"] = "steps".into()
+    });
     let out = verify(tmp.path());
     assert!(!out.status.success());
     let err = stderr(&out);
@@ -142,7 +172,10 @@ fn unknown_schema_version_and_unknown_role_are_errors() {
     let tmp = copy_of_tiny();
     edit_manifest(tmp.path(), |m| m["schema_version"] = 9.into());
     let err = stderr(&verify(tmp.path()));
-    assert!(err.contains("field `schema_version`: expected 1, found 9"), "{err}");
+    assert!(
+        err.contains("field `schema_version`: expected 1, found 9"),
+        "{err}"
+    );
 
     let tmp = copy_of_tiny();
     edit_manifest(tmp.path(), |m| {
@@ -151,13 +184,21 @@ fn unknown_schema_version_and_unknown_role_are_errors() {
     });
     let out = verify(tmp.path());
     assert!(!out.status.success());
-    assert!(stderr(&out).contains("role steering: file heads.onnx: unknown role `steering`; known roles: vision"), "{}", stderr(&out));
+    assert!(
+        stderr(&out).contains(
+            "role steering: file heads.onnx: unknown role `steering`; known roles: vision"
+        ),
+        "{}",
+        stderr(&out)
+    );
 }
 
 #[test]
 fn a_manifest_contract_that_breaks_the_role_is_reported() {
     let tmp = copy_of_tiny();
-    edit_manifest(tmp.path(), |m| m["graphs"]["heads"]["outputs"][2]["dtype"] = "int64".into());
+    edit_manifest(tmp.path(), |m| {
+        m["graphs"]["heads"]["outputs"][2]["dtype"] = "int64".into()
+    });
     let err = stderr(&verify(tmp.path()));
     assert!(err.contains("role heads: file heads.onnx: manifest contract: output `stop_logit`: expected dtype float32, found dtype int64"), "{err}");
 }
@@ -170,16 +211,31 @@ fn a_graph_file_that_is_not_onnx_is_reported_by_onnx_runtime() {
     let sha = sha256_hex(&garbage);
     edit_manifest(tmp.path(), |m| m["graphs"]["sta"]["sha256"] = sha.into());
     let err = stderr(&verify(tmp.path()));
-    assert!(err.contains("role sta: file sta.onnx: ONNX Runtime cannot load the graph"), "{err}");
+    assert!(
+        err.contains("role sta: file sta.onnx: ONNX Runtime cannot load the graph"),
+        "{err}"
+    );
 }
 
 #[test]
 fn missing_onnx_runtime_library_names_what_was_tried() {
-    let out = aeronav(&["--ort-lib", "/nonexistent/libonnxruntime.so", "bundle", "verify", tiny_bundle().to_str().unwrap()]);
+    let out = aeronav(&[
+        "--ort-lib",
+        "/nonexistent/libonnxruntime.so",
+        "bundle",
+        "verify",
+        tiny_bundle().to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
     let err = stderr(&out);
-    assert!(err.contains("the path given by the explicit option does not exist"), "{err}");
-    assert!(err.contains("/nonexistent/libonnxruntime.so") && err.contains("bash models/setup.sh"), "{err}");
+    assert!(
+        err.contains("the path given by the explicit option does not exist"),
+        "{err}"
+    );
+    assert!(
+        err.contains("/nonexistent/libonnxruntime.so") && err.contains("bash models/setup.sh"),
+        "{err}"
+    );
 
     let out = Command::new(env!("CARGO_BIN_EXE_aeronav"))
         .args(["bundle", "verify", tiny_bundle().to_str().unwrap()])
@@ -187,7 +243,10 @@ fn missing_onnx_runtime_library_names_what_was_tried() {
         .output()
         .unwrap();
     let err = stderr(&out);
-    assert!(!out.status.success() && err.contains("given by the AERONAV_ORT_LIB does not exist"), "{err}");
+    assert!(
+        !out.status.success() && err.contains("given by the AERONAV_ORT_LIB does not exist"),
+        "{err}"
+    );
 
     let empty = tempfile::tempdir().unwrap();
     let out = Command::new(env!("CARGO_BIN_EXE_aeronav"))
@@ -197,8 +256,20 @@ fn missing_onnx_runtime_library_names_what_was_tried() {
         .output()
         .unwrap();
     let err = stderr(&out);
-    assert!(!out.status.success() && err.contains("libonnxruntime was not found"), "{err}");
-    assert!(err.contains(&empty.path().join("onnxruntime/1.31.1/libonnxruntime.so.1.31.1").display().to_string()), "{err}");
+    assert!(
+        !out.status.success() && err.contains("libonnxruntime was not found"),
+        "{err}"
+    );
+    assert!(
+        err.contains(
+            &empty
+                .path()
+                .join("onnxruntime/1.31.1/libonnxruntime.so.1.31.1")
+                .display()
+                .to_string()
+        ),
+        "{err}"
+    );
 }
 
 #[test]
@@ -217,25 +288,49 @@ fn too_old_onnx_runtime_library_is_refused_with_its_version() {
     .unwrap();
     let lib = tmp.path().join("libonnxruntime.so.1.10.0");
     let cc = Command::new("cc")
-        .args(["-shared", "-fPIC", "-o", lib.to_str().unwrap(), src.to_str().unwrap()])
+        .args([
+            "-shared",
+            "-fPIC",
+            "-o",
+            lib.to_str().unwrap(),
+            src.to_str().unwrap(),
+        ])
         .status()
         .expect("a C compiler (cc) is needed for this test");
     assert!(cc.success());
-    let out = aeronav(&["--ort-lib", lib.to_str().unwrap(), "bundle", "verify", tiny_bundle().to_str().unwrap()]);
+    let out = aeronav(&[
+        "--ort-lib",
+        lib.to_str().unwrap(),
+        "bundle",
+        "verify",
+        tiny_bundle().to_str().unwrap(),
+    ]);
     assert!(!out.status.success());
     let err = stderr(&out);
-    assert!(err.contains("expected version >= '1.31.x', but got '1.10.0'") && err.contains(lib.to_str().unwrap()), "{err}");
+    assert!(
+        err.contains("expected version >= '1.31.x', but got '1.10.0'")
+            && err.contains(lib.to_str().unwrap()),
+        "{err}"
+    );
 }
 
 #[test]
 fn inspect_lists_roles_and_contracts_as_json() {
-    let out = aeronav(&["bundle", "inspect", "--json", tiny_bundle().to_str().unwrap()]);
+    let out = aeronav(&[
+        "bundle",
+        "inspect",
+        "--json",
+        tiny_bundle().to_str().unwrap(),
+    ]);
     assert!(out.status.success(), "{}", stderr(&out));
     let v: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
     let graphs = v["graphs"].as_array().unwrap();
     let vision = graphs.iter().find(|g| g["role"] == "vision").unwrap();
     assert_eq!(vision["inputs"][0]["name"], "pixel_values");
-    assert_eq!(vision["inputs"][0]["shape"], serde_json::json!(["batch", 3, 32, 32]));
+    assert_eq!(
+        vision["inputs"][0]["shape"],
+        serde_json::json!(["batch", 3, 32, 32])
+    );
     assert!(vision["bytes"].as_u64().unwrap() > 1000);
     assert_eq!(graphs.len(), 7);
 }

@@ -102,14 +102,21 @@ impl Bundle {
         if !dir.is_dir() {
             return Err(Error::Manifest {
                 bundle: dir,
-                message: "expected a bundle directory containing manifest.json, found no such directory".into(),
+                message:
+                    "expected a bundle directory containing manifest.json, found no such directory"
+                        .into(),
             });
         }
         let manifest = Manifest::read(&dir)?;
         Ok(Bundle { dir, manifest })
     }
 
-    fn problem(&self, role: Option<&str>, file: Option<&str>, message: impl Into<String>) -> Problem {
+    fn problem(
+        &self,
+        role: Option<&str>,
+        file: Option<&str>,
+        message: impl Into<String>,
+    ) -> Problem {
         Problem {
             bundle: self.dir.clone(),
             role: role.map(str::to_string),
@@ -119,12 +126,19 @@ impl Bundle {
     }
 
     /// The graphs that will be loaded, one per role, after `select` and the caller's overrides.
-    pub fn graph_choices(&self, overrides: &BTreeMap<String, String>) -> (Vec<GraphChoice>, Vec<Problem>) {
+    pub fn graph_choices(
+        &self,
+        overrides: &BTreeMap<String, String>,
+    ) -> (Vec<GraphChoice>, Vec<Problem>) {
         let mut problems = Vec::new();
         let mut choices = Vec::new();
         let m = &self.manifest;
         for (role, variant) in m.select.iter().chain(overrides.iter()) {
-            if !m.variants.get(role).is_some_and(|v| v.contains_key(variant)) {
+            if !m
+                .variants
+                .get(role)
+                .is_some_and(|v| v.contains_key(variant))
+            {
                 problems.push(self.problem(
                     Some(role),
                     None,
@@ -176,7 +190,10 @@ impl Bundle {
     /// Resolves a file named by the manifest, refusing paths that leave the bundle directory.
     pub fn file_path(&self, file: &str) -> std::result::Result<PathBuf, String> {
         let p = Path::new(file);
-        if p.is_absolute() || p.components().any(|c| matches!(c, std::path::Component::ParentDir)) {
+        if p.is_absolute()
+            || p.components()
+                .any(|c| matches!(c, std::path::Component::ParentDir))
+        {
             return Err(format!(
                 "expected a path inside the bundle directory, found `{file}`"
             ));
@@ -199,11 +216,18 @@ impl Bundle {
                 None => problems.push(self.problem(
                     Some(&label),
                     Some(&spec.file),
-                    format!("unknown role `{role}`; known roles: {}", contract::known_roles()),
+                    format!(
+                        "unknown role `{role}`; known roles: {}",
+                        contract::known_roles()
+                    ),
                 )),
                 Some(c) => {
                     for v in contract::check_role(c, &spec.inputs, &spec.outputs) {
-                        problems.push(self.problem(Some(&label), Some(&spec.file), format!("manifest contract: {v}")));
+                        problems.push(self.problem(
+                            Some(&label),
+                            Some(&spec.file),
+                            format!("manifest contract: {v}"),
+                        ));
                     }
                 }
             }
@@ -240,7 +264,13 @@ impl Bundle {
     }
 
     /// Returns true when the file exists and its hash matches.
-    fn check_pinned(&self, role: Option<&str>, file: &str, sha256: &str, problems: &mut Vec<Problem>) -> bool {
+    fn check_pinned(
+        &self,
+        role: Option<&str>,
+        file: &str,
+        sha256: &str,
+        problems: &mut Vec<Problem>,
+    ) -> bool {
         let path = match self.file_path(file) {
             Ok(p) => p,
             Err(e) => {
@@ -321,8 +351,16 @@ impl Bundle {
             )]
         })?;
         let mut problems = Vec::new();
-        let inputs: Vec<GraphTensor> = session.inputs().iter().map(|o| graph_tensor(o.name(), o.dtype())).collect();
-        let outputs: Vec<GraphTensor> = session.outputs().iter().map(|o| graph_tensor(o.name(), o.dtype())).collect();
+        let inputs: Vec<GraphTensor> = session
+            .inputs()
+            .iter()
+            .map(|o| graph_tensor(o.name(), o.dtype()))
+            .collect();
+        let outputs: Vec<GraphTensor> = session
+            .outputs()
+            .iter()
+            .map(|o| graph_tensor(o.name(), o.dtype()))
+            .collect();
         for v in contract::check_graph("input", &spec.inputs, &inputs)
             .into_iter()
             .chain(contract::check_graph("output", &spec.outputs, &outputs))
@@ -366,14 +404,21 @@ impl Bundle {
         if !problems.is_empty() {
             return Err(self.invalid(problems));
         }
-        Ok(LoadedBundle { bundle: self, graphs })
+        Ok(LoadedBundle {
+            bundle: self,
+            graphs,
+        })
     }
 
     fn invalid(&self, problems: Vec<Problem>) -> Error {
         Error::BundleInvalid {
             bundle: self.dir.clone(),
             problems: problems.len(),
-            list: problems.iter().map(|p| format!("  {p}")).collect::<Vec<_>>().join("\n"),
+            list: problems
+                .iter()
+                .map(|p| format!("  {p}"))
+                .collect::<Vec<_>>()
+                .join("\n"),
         }
     }
 }
@@ -449,7 +494,9 @@ pub fn dtype_of(t: TensorElementType) -> Option<DType> {
 }
 
 fn is_sha256_hex(s: &str) -> bool {
-    s.len() == 64 && s.bytes().all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
+    s.len() == 64
+        && s.bytes()
+            .all(|b| b.is_ascii_digit() || (b'a'..=b'f').contains(&b))
 }
 
 /// Lowercase hex sha256 of a file, streamed so large weight files do not need to fit in memory.

@@ -57,7 +57,12 @@ const fn opt(name: &'static str, dtype: DType, rank: usize) -> TensorRule {
     }
 }
 
-const fn layered(prefix: &'static str, suffix: &'static str, dtype: DType, rank: usize) -> TensorRule {
+const fn layered(
+    prefix: &'static str,
+    suffix: &'static str,
+    dtype: DType,
+    rank: usize,
+) -> TensorRule {
     TensorRule {
         name: NameRule::Layered(prefix, suffix),
         dtype,
@@ -201,20 +206,33 @@ impl std::fmt::Display for Violation {
 }
 
 fn layer_index(name: &str, prefix: &str, suffix: &str) -> Option<usize> {
-    name.strip_prefix(prefix)?.strip_suffix(suffix)?.parse().ok()
+    name.strip_prefix(prefix)?
+        .strip_suffix(suffix)?
+        .parse()
+        .ok()
 }
 
 /// Checks that the manifest's declared tensors provide what the role requires.
-pub fn check_role(contract: &RoleContract, inputs: &[TensorSpec], outputs: &[TensorSpec]) -> Vec<Violation> {
+pub fn check_role(
+    contract: &RoleContract,
+    inputs: &[TensorSpec],
+    outputs: &[TensorSpec],
+) -> Vec<Violation> {
     let mut out = Vec::new();
-    for (side, rules, declared) in [("input", contract.inputs, inputs), ("output", contract.outputs, outputs)] {
+    for (side, rules, declared) in [
+        ("input", contract.inputs, inputs),
+        ("output", contract.outputs, outputs),
+    ] {
         for rule in rules {
             match rule.name {
                 NameRule::Exact(name) => match declared.iter().find(|t| t.name == name) {
                     None if rule.required => out.push(Violation {
                         side,
                         tensor: name.into(),
-                        expected: format!("a {} tensor of rank {} (role `{}`)", rule.dtype, rule.rank, contract.role),
+                        expected: format!(
+                            "a {} tensor of rank {} (role `{}`)",
+                            rule.dtype, rule.rank, contract.role
+                        ),
                         found: "no such tensor in the manifest".into(),
                     }),
                     None => {}
@@ -230,7 +248,10 @@ pub fn check_role(contract: &RoleContract, inputs: &[TensorSpec], outputs: &[Ten
                         out.push(Violation {
                             side,
                             tensor: rule.name.to_string(),
-                            expected: format!("one {} tensor of rank {} per layer", rule.dtype, rule.rank),
+                            expected: format!(
+                                "one {} tensor of rank {} per layer",
+                                rule.dtype, rule.rank
+                            ),
                             found: "none".into(),
                         });
                     }
@@ -239,7 +260,9 @@ pub fn check_role(contract: &RoleContract, inputs: &[TensorSpec], outputs: &[Ten
                             out.push(Violation {
                                 side,
                                 tensor: t.name.clone(),
-                                expected: format!("layer {expect} (layers numbered from 0 without gaps)"),
+                                expected: format!(
+                                    "layer {expect} (layers numbered from 0 without gaps)"
+                                ),
                                 found: format!("layer {i}"),
                             });
                             break;
@@ -253,7 +276,12 @@ pub fn check_role(contract: &RoleContract, inputs: &[TensorSpec], outputs: &[Ten
     out
 }
 
-fn check_rule_tensor(side: &'static str, rule: &TensorRule, t: &TensorSpec, out: &mut Vec<Violation>) {
+fn check_rule_tensor(
+    side: &'static str,
+    rule: &TensorRule,
+    t: &TensorSpec,
+    out: &mut Vec<Violation>,
+) {
     if t.dtype != rule.dtype {
         out.push(Violation {
             side,
@@ -282,7 +310,11 @@ pub struct GraphTensor {
 }
 
 /// Checks that the real graph's inputs (or outputs) are exactly the manifest's.
-pub fn check_graph(side: &'static str, declared: &[TensorSpec], real: &[GraphTensor]) -> Vec<Violation> {
+pub fn check_graph(
+    side: &'static str,
+    declared: &[TensorSpec],
+    real: &[GraphTensor],
+) -> Vec<Violation> {
     let mut out = Vec::new();
     for d in declared {
         let Some(r) = real.iter().find(|r| r.name == d.name) else {
@@ -352,7 +384,14 @@ fn summarize_names(names: &[&str]) -> String {
 }
 
 pub fn format_shape(shape: &[Dim]) -> String {
-    format!("[{}]", shape.iter().map(|d| d.to_string()).collect::<Vec<_>>().join(", "))
+    format!(
+        "[{}]",
+        shape
+            .iter()
+            .map(|d| d.to_string())
+            .collect::<Vec<_>>()
+            .join(", ")
+    )
 }
 
 pub fn format_real_shape(shape: &[i64]) -> String {
@@ -360,7 +399,11 @@ pub fn format_real_shape(shape: &[i64]) -> String {
         "[{}]",
         shape
             .iter()
-            .map(|d| if *d < 0 { "?".to_string() } else { d.to_string() })
+            .map(|d| if *d < 0 {
+                "?".to_string()
+            } else {
+                d.to_string()
+            })
             .collect::<Vec<_>>()
             .join(", ")
     )
@@ -387,14 +430,26 @@ mod tests {
         let c = role_contract("vision").unwrap();
         let ok = check_role(
             c,
-            &[t("pixel_values", F32, &[sym("batch"), Dim::Fixed(3), Dim::Fixed(8), Dim::Fixed(8)])],
-            &[t("tokens", F32, &[sym("batch"), Dim::Fixed(4), Dim::Fixed(16)])],
+            &[t(
+                "pixel_values",
+                F32,
+                &[sym("batch"), Dim::Fixed(3), Dim::Fixed(8), Dim::Fixed(8)],
+            )],
+            &[t(
+                "tokens",
+                F32,
+                &[sym("batch"), Dim::Fixed(4), Dim::Fixed(16)],
+            )],
         );
         assert!(ok.is_empty(), "{ok:?}");
         let bad = check_role(
             c,
             &[t("pixel_values", F32, &[sym("batch"), Dim::Fixed(3)])],
-            &[t("tokens", I64, &[sym("batch"), Dim::Fixed(4), Dim::Fixed(16)])],
+            &[t(
+                "tokens",
+                I64,
+                &[sym("batch"), Dim::Fixed(4), Dim::Fixed(16)],
+            )],
         );
         assert_eq!(bad.len(), 2);
         assert_eq!(bad[0].tensor, "pixel_values");
@@ -427,9 +482,11 @@ mod tests {
 
     #[test]
     fn graph_check_reports_renamed_and_resized_tensors() {
-        let declared = vec![
-            t("pixel_values", F32, &[sym("batch"), Dim::Fixed(3), Dim::Fixed(8), Dim::Fixed(8)]),
-        ];
+        let declared = vec![t(
+            "pixel_values",
+            F32,
+            &[sym("batch"), Dim::Fixed(3), Dim::Fixed(8), Dim::Fixed(8)],
+        )];
         let real = vec![GraphTensor {
             name: "pixels".into(),
             dtype: Some(F32),

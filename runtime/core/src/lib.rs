@@ -8,6 +8,7 @@
 pub mod bundle;
 pub mod contract;
 pub mod error;
+pub mod generate;
 pub mod manifest;
 pub mod npy;
 pub mod ort_env;

@@ -202,12 +202,17 @@ impl Manifest {
     /// Reads and parses `DIR/manifest.json`.
     pub fn read(bundle: &Path) -> Result<Manifest> {
         let path = bundle.join("manifest.json");
-        let text = std::fs::read_to_string(&path).map_err(|e| Error::io(&path, "cannot read the bundle manifest", e))?;
+        let text = std::fs::read_to_string(&path)
+            .map_err(|e| Error::io(&path, "cannot read the bundle manifest", e))?;
         Manifest::parse(bundle, &text)
     }
 
     /// The graph for `role`, after applying `select` and any override of the caller's.
-    pub fn graph_for<'a>(&'a self, role: &str, overrides: &'a BTreeMap<String, String>) -> Option<(Option<&'a str>, &'a GraphSpec)> {
+    pub fn graph_for<'a>(
+        &'a self,
+        role: &str,
+        overrides: &'a BTreeMap<String, String>,
+    ) -> Option<(Option<&'a str>, &'a GraphSpec)> {
         let chosen = overrides.get(role).or_else(|| self.select.get(role));
         match chosen {
             Some(variant) => self

@@ -39,13 +39,23 @@ pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
     }
     let (header_len, start) = match bytes[6] {
         1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        2 | 3 if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
-        v => return Err(bad(path, "format version 1, 2 or 3", format!("version {v}"))),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
+        v => {
+            return Err(bad(
+                path,
+                "format version 1, 2 or 3",
+                format!("version {v}"),
+            ))
+        }
     };
     let header = bytes
         .get(start..start + header_len)
         .ok_or_else(|| bad(path, "a complete header", "a truncated file"))?;
-    let header = std::str::from_utf8(header).map_err(|_| bad(path, "an ASCII header", "non-UTF-8 bytes"))?;
+    let header =
+        std::str::from_utf8(header).map_err(|_| bad(path, "an ASCII header", "non-UTF-8 bytes"))?;
     let field = |key: &str| -> Option<&str> {
         let at = header.find(&format!("'{key}'"))?;
         let rest = &header[at + key.len() + 2..];
@@ -70,13 +80,33 @@ pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
     let count: usize = shape.iter().product();
     let body = &bytes[start + header_len..];
     let take = |size: usize| -> Result<&[u8]> {
-        body.get(..count * size)
-            .ok_or_else(|| bad(path, &format!("{} data bytes", count * size), format!("{}", body.len())))
+        body.get(..count * size).ok_or_else(|| {
+            bad(
+                path,
+                &format!("{} data bytes", count * size),
+                format!("{}", body.len()),
+            )
+        })
     };
     let data = match descr {
-        "<f4" => NpyData::F32(take(4)?.chunks_exact(4).map(|c| f32::from_le_bytes(c.try_into().unwrap())).collect()),
-        "<i8" => NpyData::I64(take(8)?.chunks_exact(8).map(|c| i64::from_le_bytes(c.try_into().unwrap())).collect()),
-        "<i4" => NpyData::I32(take(4)?.chunks_exact(4).map(|c| i32::from_le_bytes(c.try_into().unwrap())).collect()),
+        "<f4" => NpyData::F32(
+            take(4)?
+                .chunks_exact(4)
+                .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+        ),
+        "<i8" => NpyData::I64(
+            take(8)?
+                .chunks_exact(8)
+                .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+        ),
+        "<i4" => NpyData::I32(
+            take(4)?
+                .chunks_exact(4)
+                .map(|c| i32::from_le_bytes(c.try_into().unwrap()))
+                .collect(),
+        ),
         "|u1" => NpyData::U8(take(1)?.to_vec()),
         "|b1" => NpyData::Bool(take(1)?.iter().map(|b| *b != 0).collect()),
         other => return Err(bad(path, "dtype <f4, <i8, <i4, |u1 or |b1", other)),
@@ -89,7 +119,8 @@ mod tests {
     use super::*;
 
     fn npy(descr: &str, shape: &str, body: &[u8]) -> Vec<u8> {
-        let mut header = format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
+        let mut header =
+            format!("{{'descr': '{descr}', 'fortran_order': False, 'shape': {shape}, }}");
         while (10 + header.len() + 1) % 64 != 0 {
             header.push(' ');
         }
@@ -103,7 +134,10 @@ mod tests {
 
     #[test]
     fn reads_float_and_int_arrays() {
-        let body: Vec<u8> = [1.5f32, -2.0, 0.25, 8.0].iter().flat_map(|v| v.to_le_bytes()).collect();
+        let body: Vec<u8> = [1.5f32, -2.0, 0.25, 8.0]
+            .iter()
+            .flat_map(|v| v.to_le_bytes())
+            .collect();
         let a = parse_npy(Path::new("a.npy"), &npy("<f4", "(2, 2)", &body)).unwrap();
         assert_eq!(a.shape, vec![2, 2]);
         assert_eq!(a.data, NpyData::F32(vec![1.5, -2.0, 0.25, 8.0]));
@@ -117,6 +151,9 @@ mod tests {
     fn rejects_truncated_data_naming_the_file() {
         let err = parse_npy(Path::new("c.npy"), &npy("<f4", "(3,)", &[0; 8])).unwrap_err();
         let text = err.to_string();
-        assert!(text.contains("c.npy") && text.contains("12 data bytes"), "{text}");
+        assert!(
+            text.contains("c.npy") && text.contains("12 data bytes"),
+            "{text}"
+        );
     }
 }

@@ -46,8 +46,14 @@ pub fn candidates(explicit: Option<&Path>) -> Vec<(LibrarySource, PathBuf)> {
         return out;
     }
     out.push((LibrarySource::Cache, paths::cached_ort_library()));
-    if let Some(dir) = std::env::current_exe().ok().and_then(|e| e.parent().map(Path::to_path_buf)) {
-        out.push((LibrarySource::NextToBinary, dir.join(paths::ort_library_name())));
+    if let Some(dir) = std::env::current_exe()
+        .ok()
+        .and_then(|e| e.parent().map(Path::to_path_buf))
+    {
+        out.push((
+            LibrarySource::NextToBinary,
+            dir.join(paths::ort_library_name()),
+        ));
         out.push((LibrarySource::NextToBinary, dir.join("libonnxruntime.so")));
     }
     out

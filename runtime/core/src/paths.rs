@@ -14,7 +14,9 @@ pub fn cache_dir() -> PathBuf {
     if let Some(dir) = std::env::var_os("XDG_CACHE_HOME").filter(|v| !v.is_empty()) {
         return PathBuf::from(dir).join("aeronav");
     }
-    let home = std::env::var_os("HOME").map(PathBuf::from).unwrap_or_else(|| PathBuf::from("."));
+    let home = std::env::var_os("HOME")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from("."));
     home.join(".cache").join("aeronav")
 }
 
@@ -25,5 +27,8 @@ pub fn ort_library_name() -> String {
 
 /// Where set-up extracts the ONNX Runtime library.
 pub fn cached_ort_library() -> PathBuf {
-    cache_dir().join("onnxruntime").join(ORT_VERSION).join(ort_library_name())
+    cache_dir()
+        .join("onnxruntime")
+        .join(ORT_VERSION)
+        .join(ort_library_name())
 }

@@ -96,7 +96,9 @@ impl Tensor {
         };
         macro_rules! take {
             ($t:ty, $variant:ident) => {{
-                let (shape, data) = value.try_extract_tensor::<$t>().map_err(|e| e.to_string())?;
+                let (shape, data) = value
+                    .try_extract_tensor::<$t>()
+                    .map_err(|e| e.to_string())?;
                 Tensor {
                     shape: shape.iter().map(|d| *d as usize).collect(),
                     data: TensorData::$variant(data.to_vec()),
@@ -180,12 +182,20 @@ impl LoadedGraph {
             };
             check_input(&self.role, spec, t, &mut symbols)?;
         }
-        if let Some((name, _)) = inputs.iter().find(|(n, _)| !self.spec.inputs.iter().any(|s| s.name == *n)) {
+        if let Some((name, _)) = inputs
+            .iter()
+            .find(|(n, _)| !self.spec.inputs.iter().any(|s| s.name == *n))
+        {
             return Err(Error::InvalidInput {
                 what: format!("role {}: input `{name}`", self.role),
                 expected: format!(
                     "one of [{}]",
-                    self.spec.inputs.iter().map(|s| s.name.as_str()).collect::<Vec<_>>().join(", ")
+                    self.spec
+                        .inputs
+                        .iter()
+                        .map(|s| s.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
                 ),
                 found: "an unknown input name".into(),
             });
@@ -193,7 +203,10 @@ impl LoadedGraph {
         let ctx = || format!("running role {} ({})", self.role, self.path.display());
         let mut values = Vec::with_capacity(inputs.len());
         for (name, t) in inputs {
-            values.push((name.to_string(), t.to_ort().map_err(|e| Error::ort(ctx(), e))?));
+            values.push((
+                name.to_string(),
+                t.to_ort().map_err(|e| Error::ort(ctx(), e))?,
+            ));
         }
         let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
         let outputs = session.run(values).map_err(|e| Error::ort(ctx(), e))?;

@@ -1,0 +1,508 @@
+//! Text generation with the bundle's decoder: tokenize, prefill the prompt once, then decode token by
+//! token feeding each step's key/value cache back in (the values stay inside ONNX Runtime; nothing is
+//! copied between steps). Greedy or seeded top-k / top-p sampling, stop tokens, a token budget, and
+//! the chat template shipped in the bundle.
+
+use std::borrow::Cow;
+use std::path::PathBuf;
+use std::time::Instant;
+
+use ort::session::SessionInputValue;
+use ort::value::{DynValue, Tensor as OrtTensor};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+use serde::Serialize;
+use tokenizers::Tokenizer;
+
+use crate::bundle::{LoadedBundle, LoadedGraph};
+use crate::error::{Error, Result};
+use crate::manifest::{Dim, GenerationSpec};
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Sampling {
+    Greedy,
+    /// Temperature, then the `top_k` most likely tokens (0 = all), then the smallest set whose
+    /// probability reaches `top_p`; drawn from a ChaCha8 generator seeded with `seed`.
+    TopKTopP {
+        temperature: f32,
+        top_k: usize,
+        top_p: f32,
+        seed: u64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GenerateParams {
+    pub max_tokens: usize,
+    pub sampling: Sampling,
+}
+
+impl Default for GenerateParams {
+    fn default() -> Self {
+        GenerateParams {
+            max_tokens: 64,
+            sampling: Sampling::Greedy,
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StopReason {
+    StopToken,
+    MaxTokens,
+    ContextFull,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Generation {
+    pub text: String,
+    pub tokens: Vec<u32>,
+    pub prompt_tokens: usize,
+    /// Prompt tokens dropped from the front because prompt + budget exceeded the context.
+    pub truncated_tokens: usize,
+    pub stop_reason: StopReason,
+    pub prefill_ms: f64,
+    pub decode_ms: f64,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct ChatMessage {
+    pub role: String,
+    pub content: String,
+}
+
+impl ChatMessage {
+    pub fn new(role: &str, content: &str) -> ChatMessage {
+        ChatMessage {
+            role: role.into(),
+            content: content.into(),
+        }
+    }
+}
+
+/// The decoder of a loaded bundle with its tokenizer and generation settings.
+pub struct Generator<'b> {
+    graph: &'b LoadedGraph,
+    tokenizer: Tokenizer,
+    tokenizer_path: PathBuf,
+    spec: GenerationSpec,
+    layers: usize,
+    kv_heads: usize,
+    head_dim: usize,
+    has_position_ids: bool,
+    stop_ids: Vec<u32>,
+}
+
+fn role_err(bundle: &LoadedBundle, message: String) -> Error {
+    Error::Role {
+        bundle: bundle.bundle.dir.clone(),
+        role: "decoder".into(),
+        message,
+    }
+}
+
+impl<'b> Generator<'b> {
+    pub fn new(bundle: &'b LoadedBundle) -> Result<Generator<'b>> {
+        let graph = bundle.graph("decoder")?;
+        let tok_spec = bundle
+            .bundle
+            .manifest
+            .tokenizers
+            .get("decoder")
+            .ok_or_else(|| {
+                role_err(
+                    bundle,
+                    "expected `tokenizers.decoder` in the manifest, found none".into(),
+                )
+            })?;
+        let tokenizer_path = bundle.bundle.dir.join(&tok_spec.file);
+        let tokenizer = Tokenizer::from_file(&tokenizer_path).map_err(|e| Error::Tokenizer {
+            path: tokenizer_path.clone(),
+            message: e.to_string(),
+        })?;
+        let spec = bundle
+            .bundle
+            .manifest
+            .generation
+            .clone()
+            .unwrap_or(GenerationSpec {
+                chat_template: None,
+                bos_token_id: None,
+                eos_token_ids: Vec::new(),
+                context_length: None,
+                question_prompt: None,
+            });
+        let layers = graph
+            .spec
+            .inputs
+            .iter()
+            .filter(|t| t.name.starts_with("past_key_values.") && t.name.ends_with(".key"))
+            .count();
+        let first = graph
+            .spec
+            .inputs
+            .iter()
+            .find(|t| t.name == "past_key_values.0.key")
+            .ok_or_else(|| {
+                role_err(
+                    bundle,
+                    "expected input `past_key_values.0.key`, found none".into(),
+                )
+            })?;
+        let fixed = |axis: usize| {
+            match first.shape.get(axis) {
+            Some(Dim::Fixed(n)) if *n > 0 => Ok(*n as usize),
+            other => Err(role_err(
+                bundle,
+                format!(
+                    "input `past_key_values.0.key`: expected a fixed size on axis {axis} ([batch, kv_heads, past, head_dim]), found {other:?}"
+                ),
+            )),
+        }
+        };
+        let (kv_heads, head_dim) = (fixed(1)?, fixed(3)?);
+        let mut stop_ids = spec.eos_token_ids.clone();
+        for special in ["<|im_end|>", "<|endoftext|>"] {
+            if let Some(id) = tokenizer.token_to_id(special) {
+                if !stop_ids.contains(&id) {
+                    stop_ids.push(id);
+                }
+            }
+        }
+        Ok(Generator {
+            has_position_ids: graph.spec.inputs.iter().any(|t| t.name == "position_ids"),
+            graph,
+            tokenizer,
+            tokenizer_path,
+            spec,
+            layers,
+            kv_heads,
+            head_dim,
+            stop_ids,
+        })
+    }
+
+    pub fn tokenizer(&self) -> &Tokenizer {
+        &self.tokenizer
+    }
+
+    pub fn spec(&self) -> &GenerationSpec {
+        &self.spec
+    }
+
+    pub fn stop_ids(&self) -> &[u32] {
+        &self.stop_ids
+    }
+
+    /// Renders messages with the bundle's chat template, ending with the assistant's turn.
+    pub fn chat_prompt(&self, messages: &[ChatMessage]) -> Result<String> {
+        let template = self.spec.chat_template.as_deref().ok_or_else(|| Error::Role {
+            bundle: self.graph.path.clone(),
+            role: "decoder".into(),
+            message: "expected `generation.chat_template` in the manifest for chat prompts, found none".into(),
+        })?;
+        let mut env = minijinja::Environment::new();
+        let render_err = |e: minijinja::Error| Error::InvalidInput {
+            what: "generation.chat_template".into(),
+            expected: "a template minijinja can render".into(),
+            found: e.to_string(),
+        };
+        env.add_template("chat", template).map_err(render_err)?;
+        let token = |id: Option<u32>| {
+            id.and_then(|i| self.tokenizer.id_to_token(i))
+                .unwrap_or_default()
+        };
+        env.get_template("chat")
+            .and_then(|t| {
+                t.render(minijinja::context! {
+                    messages => messages,
+                    add_generation_prompt => true,
+                    bos_token => token(self.spec.bos_token_id),
+                    eos_token => token(self.spec.eos_token_ids.first().copied()),
+                })
+            })
+            .map_err(render_err)
+    }
+
+    pub fn encode(&self, text: &str) -> Result<Vec<u32>> {
+        self.tokenizer
+            .encode(text, false)
+            .map(|e| e.get_ids().to_vec())
+            .map_err(|e| Error::Tokenizer {
+                path: self.tokenizer_path.clone(),
+                message: e.to_string(),
+            })
+    }
+
+    pub fn decode(&self, ids: &[u32]) -> Result<String> {
+        self.tokenizer
+            .decode(ids, true)
+            .map_err(|e| Error::Tokenizer {
+                path: self.tokenizer_path.clone(),
+                message: e.to_string(),
+            })
+    }
+
+    pub fn generate(&self, prompt: &str, params: &GenerateParams) -> Result<Generation> {
+        let ids = self.encode(prompt)?;
+        self.generate_ids(&ids, params)
+    }
+
+    /// Generates from token ids. When prompt + budget exceed the context, the oldest prompt tokens
+    /// are dropped (the end of a prompt is what the answer depends on).
+    pub fn generate_ids(&self, prompt: &[u32], params: &GenerateParams) -> Result<Generation> {
+        if prompt.is_empty() {
+            return Err(Error::InvalidInput {
+                what: "generation prompt".into(),
+                expected: "at least one token".into(),
+                found: "an empty prompt".into(),
+            });
+        }
+        let context = self.spec.context_length.unwrap_or(usize::MAX);
+        let budget = params.max_tokens.min(context.saturating_sub(1));
+        let keep = context.saturating_sub(budget).max(1).min(prompt.len());
+        let truncated = prompt.len() - keep;
+        let prompt = &prompt[truncated..];
+
+        let mut rng = match params.sampling {
+            Sampling::TopKTopP { seed, .. } => Some(ChaCha8Rng::seed_from_u64(seed)),
+            Sampling::Greedy => None,
+        };
+        let mut session = self.graph.session.lock().unwrap_or_else(|p| p.into_inner());
+        let t0 = Instant::now();
+        let input: Vec<i64> = prompt.iter().map(|&t| t as i64).collect();
+        let mut past = self.empty_past()?;
+        let (mut logits, presents) = self.step(&mut session, &input, 0, past)?;
+        past = presents;
+        let prefill_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let t1 = Instant::now();
+        let mut tokens = Vec::new();
+        let mut stop_reason = StopReason::MaxTokens;
+        let mut position = prompt.len();
+        while tokens.len() < budget {
+            let next = pick(&logits, params.sampling, rng.as_mut());
+            if self.stop_ids.contains(&next) {
+                stop_reason = StopReason::StopToken;
+                break;
+            }
+            tokens.push(next);
+            if tokens.len() == budget {
+                break;
+            }
+            if position + 1 >= context {
+                stop_reason = StopReason::ContextFull;
+                break;
+            }
+            let (l, presents) = self.step(&mut session, &[next as i64], position, past)?;
+            logits = l;
+            past = presents;
+            position += 1;
+        }
+        let decode_ms = t1.elapsed().as_secs_f64() * 1e3;
+        Ok(Generation {
+            text: self.decode(&tokens)?,
+            tokens,
+            prompt_tokens: prompt.len(),
+            truncated_tokens: truncated,
+            stop_reason,
+            prefill_ms,
+            decode_ms,
+        })
+    }
+
+    fn ort_err(&self, e: ort::Error) -> Error {
+        Error::ort(
+            format!("running the decoder ({})", self.graph.path.display()),
+            e,
+        )
+    }
+
+    fn empty_past(&self) -> Result<Vec<DynValue>> {
+        (0..2 * self.layers)
+            .map(|_| {
+                OrtTensor::from_array((
+                    [1usize, self.kv_heads, 0, self.head_dim],
+                    Vec::<f32>::new(),
+                ))
+                .map(|t| t.into_dyn())
+                .map_err(|e| self.ort_err(e))
+            })
+            .collect()
+    }
+
+    /// One decoder call over `ids` at positions `start..`, with `past` (key, value per layer).
+    fn step(
+        &self,
+        session: &mut ort::session::Session,
+        ids: &[i64],
+        start: usize,
+        past: Vec<DynValue>,
+    ) -> Result<(Vec<f32>, Vec<DynValue>)> {
+        let n = ids.len();
+        let total = start + n;
+        let mut inputs: Vec<(Cow<'static, str>, SessionInputValue<'static>)> =
+            Vec::with_capacity(3 + past.len());
+        let t = |shape: [usize; 2], v: Vec<i64>| -> Result<SessionInputValue<'static>> {
+            Ok(OrtTensor::from_array((shape, v))
+                .map_err(|e| self.ort_err(e))?
+                .into_dyn()
+                .into())
+        };
+        inputs.push(("input_ids".into(), t([1, n], ids.to_vec())?));
+        inputs.push(("attention_mask".into(), t([1, total], vec![1; total])?));
+        if self.has_position_ids {
+            inputs.push((
+                "position_ids".into(),
+                t([1, n], (start as i64..total as i64).collect())?,
+            ));
+        }
+        for (i, value) in past.into_iter().enumerate() {
+            let name = format!(
+                "past_key_values.{}.{}",
+                i / 2,
+                if i % 2 == 0 { "key" } else { "value" }
+            );
+            inputs.push((name.into(), value.into()));
+        }
+        let mut outputs = session.run(inputs).map_err(|e| self.ort_err(e))?;
+        let logits = outputs
+            .get("logits")
+            .ok_or_else(|| Error::Ort {
+                context: "decoder".into(),
+                message: "no `logits` output".into(),
+            })?
+            .try_extract_tensor::<f32>()
+            .map_err(|e| self.ort_err(e))?;
+        let vocab = *logits.0.last().unwrap_or(&0) as usize;
+        let last = logits.1[(n - 1) * vocab..n * vocab].to_vec();
+        let mut presents = Vec::with_capacity(2 * self.layers);
+        for i in 0..2 * self.layers {
+            let name = format!(
+                "present.{}.{}",
+                i / 2,
+                if i % 2 == 0 { "key" } else { "value" }
+            );
+            presents.push(outputs.remove(&name).ok_or_else(|| Error::Ort {
+                context: "decoder".into(),
+                message: format!("no `{name}` output"),
+            })?);
+        }
+        Ok((last, presents))
+    }
+}
+
+fn argmax(v: &[f32]) -> u32 {
+    let mut best = 0;
+    for (i, x) in v.iter().enumerate() {
+        if *x > v[best] {
+            best = i;
+        }
+    }
+    best as u32
+}
+
+/// Chooses the next token. Ties in greedy decoding go to the lowest id, as numpy's argmax does.
+pub fn pick(logits: &[f32], sampling: Sampling, rng: Option<&mut ChaCha8Rng>) -> u32 {
+    let (
+        Sampling::TopKTopP {
+            temperature,
+            top_k,
+            top_p,
+            ..
+        },
+        Some(rng),
+    ) = (sampling, rng)
+    else {
+        return argmax(logits);
+    };
+    if temperature <= 0.0 {
+        return argmax(logits);
+    }
+    let mut idx: Vec<usize> = (0..logits.len()).collect();
+    idx.sort_by(|&a, &b| logits[b].total_cmp(&logits[a]).then(a.cmp(&b)));
+    if top_k > 0 {
+        idx.truncate(top_k);
+    }
+    let max = logits[idx[0]];
+    let mut probs: Vec<f64> = idx
+        .iter()
+        .map(|&i| (((logits[i] - max) / temperature) as f64).exp())
+        .collect();
+    let sum: f64 = probs.iter().sum();
+    probs.iter_mut().for_each(|p| *p /= sum);
+    let mut cut = probs.len();
+    let mut acc = 0.0;
+    for (i, p) in probs.iter().enumerate() {
+        acc += p;
+        if acc >= top_p as f64 {
+            cut = i + 1;
+            break;
+        }
+    }
+    let total: f64 = probs[..cut].iter().sum();
+    let mut r = rng.random::<f64>() * total;
+    for (i, p) in probs[..cut].iter().enumerate() {
+        if r < *p {
+            return idx[i] as u32;
+        }
+        r -= p;
+    }
+    idx[cut - 1] as u32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn greedy_takes_the_first_maximum() {
+        assert_eq!(pick(&[0.1, 2.0, 2.0, -1.0], Sampling::Greedy, None), 1);
+    }
+
+    #[test]
+    fn top_k_one_is_greedy_and_top_p_limits_the_support() {
+        let logits = [0.0, 3.0, 1.0, 2.9];
+        let mut rng = ChaCha8Rng::seed_from_u64(1);
+        let k1 = Sampling::TopKTopP {
+            temperature: 1.0,
+            top_k: 1,
+            top_p: 1.0,
+            seed: 1,
+        };
+        for _ in 0..20 {
+            assert_eq!(pick(&logits, k1, Some(&mut rng)), 1);
+        }
+        // p(1) ≈ 0.49, p(3) ≈ 0.44: top_p = 0.9 keeps exactly tokens 1 and 3.
+        let nucleus = Sampling::TopKTopP {
+            temperature: 1.0,
+            top_k: 0,
+            top_p: 0.9,
+            seed: 1,
+        };
+        let mut seen = [0usize; 4];
+        for _ in 0..400 {
+            seen[pick(&logits, nucleus, Some(&mut rng)) as usize] += 1;
+        }
+        assert_eq!(seen[0] + seen[2], 0, "{seen:?}");
+        assert!(seen[1] > 100 && seen[3] > 100, "{seen:?}");
+    }
+
+    #[test]
+    fn the_same_seed_draws_the_same_tokens() {
+        let logits: Vec<f32> = (0..50).map(|i| ((i * 37) % 11) as f32 * 0.3).collect();
+        let s = Sampling::TopKTopP {
+            temperature: 0.8,
+            top_k: 20,
+            top_p: 0.95,
+            seed: 42,
+        };
+        let draw = || {
+            let mut rng = ChaCha8Rng::seed_from_u64(42);
+            (0..30)
+                .map(|_| pick(&logits, s, Some(&mut rng)))
+                .collect::<Vec<_>>()
+        };
+        assert_eq!(draw(), draw());
+    }
+}
