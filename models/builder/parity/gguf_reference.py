@@ -5,7 +5,8 @@ Independent of the ONNX converter on purpose: it keeps llama.cpp's permuted Q/K 
 rows and rotates the two halves. Both are the same function; a mistake in either shows up as a
 token mismatch.
 
-    python models/builder/parity/gguf_reference.py --gguf PATH --prompt "Hello" [--chat] [--max-new 16]
+    python models/builder/parity/gguf_reference.py --gguf PATH --tokenizer models/default/decoder_tokenizer.json \
+        --prompt "Hello" [--chat] [--max-new 16]
 """
 
 from __future__ import annotations
