@@ -15,87 +15,29 @@ import json
 import sys
 from pathlib import Path
 
-import numpy as np
 import onnx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+from builder import manifest as mf  # noqa: E402
 from builder.onnx_graph import GraphBuilder, value_info_spec  # noqa: E402
+from builder.trainable import GRAPHS, Dims, Weights, linear  # noqa: E402
 
-DIM = 16          # model width of the tiny bundle
-VISION_DIM = 24   # channels of the tiny vision grid
-IMAGE = 32        # input side of the tiny vision graph
-PATCH = 8         # 32 / 8 = 4 × 4 = 16 tokens
-QUERIES = 5       # act tokens: horizontal, vertical, stop, progress, ask
-MAX_STEPS = 64    # temporal embedding table size
-ACTION_VOCAB = 9  # STOP, FORWARD, LEFT, RIGHT, UP, DOWN, UP×4, DOWN×4, FORWARD×2
-
-
-class Weights:
-    def __init__(self, seed: int):
-        self.rng = np.random.default_rng(seed)
-
-    def normal(self, *shape, scale=None):
-        fan_in = shape[0] if len(shape) > 1 else 1
-        scale = scale if scale is not None else 1.0 / np.sqrt(max(fan_in, 1))
-        return (self.rng.standard_normal(shape) * scale).astype(np.float32)
-
-
-def linear(g: GraphBuilder, w: Weights, x: str, n_in: int, n_out: int, name: str) -> str:
-    y = g.op("MatMul", [x, g.weight(f"{name}.weight", w.normal(n_in, n_out))], name=f"{name}.matmul")
-    return g.op("Add", [y, g.weight(f"{name}.bias", w.normal(n_out, scale=0.1))], name=f"{name}.bias_add")
+DIMS = Dims(model=16, vision=24, text=16, max_steps=64)
+IMAGE = 32   # input side of the tiny vision graph
+PATCH = 8    # 32 / 8 = 4 × 4 = 16 tokens
 
 
 def vision(w: Weights) -> onnx.ModelProto:
     g = GraphBuilder("tiny_vision")
     x = g.input("pixel_values", "float32", ["batch", 3, IMAGE, IMAGE])
-    conv = g.op("Conv", [x, g.weight("patch.weight", w.normal(VISION_DIM, 3, PATCH, PATCH, scale=0.05)),
-                         g.weight("patch.bias", w.normal(VISION_DIM, scale=0.1))],
+    conv = g.op("Conv", [x, g.weight("patch.weight", w.normal(DIMS.vision, 3, PATCH, PATCH, scale=0.05)),
+                         g.weight("patch.bias", w.normal(DIMS.vision, scale=0.1))],
                 name="patch", kernel_shape=[PATCH, PATCH], strides=[PATCH, PATCH])
-    act = g.op("Relu", [conv])
     grid = IMAGE // PATCH
-    flat = g.op("Reshape", [act, g.const([0, VISION_DIM, grid * grid])])
+    flat = g.op("Reshape", [g.op("Relu", [conv]), g.const([0, DIMS.vision, grid * grid])])
     tokens = g.op("Transpose", [flat], perm=[0, 2, 1])
-    g.output(tokens, "tokens", "float32", ["batch", grid * grid, VISION_DIM])
+    g.output(tokens, "tokens", "float32", ["batch", grid * grid, DIMS.vision])
     return g.model(doc="tiny vision: 8×8 patches → 16 tokens of width 24")
-
-
-def projector(w: Weights) -> onnx.ModelProto:
-    g = GraphBuilder("tiny_projector")
-    x = g.input("features", "float32", ["batch", "tokens", VISION_DIM])
-    h = g.op("Relu", [linear(g, w, x, VISION_DIM, DIM, "fc1")])
-    g.output(linear(g, w, h, DIM, DIM, "fc2"), "embeddings", "float32", ["batch", "tokens", DIM])
-    return g.model()
-
-
-def masked_bias(g: GraphBuilder, mask: str) -> str:
-    """(1 − mask) · −1e9, so masked keys get no attention weight."""
-    inv = g.op("Sub", [g.const(1.0, np.float32), mask])
-    return g.op("Mul", [inv, g.const(-1e9, np.float32)])
-
-
-def sta(w: Weights) -> onnx.ModelProto:
-    """Per past step: query tokens attend, per radius, to the map cells cropped around the step's
-    waypoint; h = attention + query + temporal embedding; the three radii are concatenated."""
-    g = GraphBuilder("tiny_sta")
-    q = g.input("query", "float32", ["steps", "n_tau", DIM])
-    ctx = g.input("context", "float32", ["steps", "scales", "cells", DIM])
-    mask = g.input("context_mask", "float32", ["steps", "scales", "cells"])
-    step = g.input("step_index", "int64", ["steps", 1])
-    qp = linear(g, w, q, DIM, DIM, "q_proj")
-    k = linear(g, w, ctx, DIM, DIM, "k_proj")
-    v = linear(g, w, ctx, DIM, DIM, "v_proj")
-    q4 = g.op("Unsqueeze", [qp, g.const([1])])                          # [S,1,Nq,D]
-    kt = g.op("Transpose", [k], perm=[0, 1, 3, 2])                      # [S,3,D,K]
-    scores = g.op("Mul", [g.op("MatMul", [q4, kt]), g.const(1.0 / np.sqrt(DIM), np.float32)])
-    bias = g.op("Unsqueeze", [masked_bias(g, mask), g.const([2])])     # [S,3,1,K]
-    attn = g.op("Softmax", [g.op("Add", [scores, bias])], axis=-1)
-    mixed = g.op("MatMul", [attn, v])                                   # [S,3,Nq,D]
-    temb = g.op("Gather", [g.weight("temporal.weight", w.normal(MAX_STEPS, DIM, scale=0.1)), step])  # [S,1,D]
-    temb4 = g.op("Unsqueeze", [temb, g.const([1])])                     # [S,1,1,D]
-    h = g.op("Add", [g.op("Add", [mixed, g.op("Unsqueeze", [q, g.const([1])])]), temb4])
-    out = g.op("Reshape", [h, g.const([0, -1, DIM])])
-    g.output(out, "history", "float32", ["steps", "history_tokens", DIM])
-    return g.model()
 
 
 def text_encoder(w: Weights, vocab: int) -> onnx.ModelProto:
@@ -103,88 +45,11 @@ def text_encoder(w: Weights, vocab: int) -> onnx.ModelProto:
     ids = g.input("input_ids", "int64", ["batch", "seq"])
     mask = g.input("attention_mask", "int64", ["batch", "seq"])
     types = g.input("token_type_ids", "int64", ["batch", "seq"])
-    emb = g.op("Gather", [g.weight("word.weight", w.normal(vocab, DIM, scale=0.5)), ids])
-    temb = g.op("Gather", [g.weight("type.weight", w.normal(2, DIM, scale=0.1)), types])
-    h = g.op("Tanh", [linear(g, w, g.op("Add", [emb, temb]), DIM, DIM, "mix")])
+    emb = g.op("Gather", [g.weight("word.weight", w.normal(vocab, DIMS.text, scale=0.5)), ids])
+    temb = g.op("Gather", [g.weight("type.weight", w.normal(2, DIMS.text, scale=0.1)), types])
+    h = g.op("Tanh", [linear(g, w, g.op("Add", [emb, temb]), DIMS.text, DIMS.text, "mix")])
     m = g.op("Unsqueeze", [g.op("Cast", [mask], to=onnx.TensorProto.FLOAT), g.const([2])])
-    g.output(g.op("Mul", [h, m]), "last_hidden_state", "float32", ["batch", "seq", DIM])
-    return g.model()
-
-
-def ones_like_tokens(g: GraphBuilder, x: str) -> str:
-    """A [batch, tokens] mask of ones for an always-valid token stream."""
-    shape = g.op("Slice", [g.op("Shape", [x]), g.const([0]), g.const([2])])
-    return g.op("ConstantOfShape", [shape], value=onnx.helper.make_tensor("one", onnx.TensorProto.FLOAT, [1], [1.0]))
-
-
-def policy(w: Weights) -> onnx.ModelProto:
-    """Learned act queries attend over [view, map, history, dialogue] with their masks."""
-    g = GraphBuilder("tiny_policy")
-    view = g.input("view", "float32", ["batch", "view_tokens", DIM])
-    mp = g.input("map", "float32", ["batch", "map_tokens", DIM])
-    hist = g.input("history", "float32", ["batch", "history_tokens", DIM])
-    hmask = g.input("history_mask", "float32", ["batch", "history_tokens"])
-    dia = g.input("dialogue", "float32", ["batch", "dialogue_tokens", DIM])
-    dmask = g.input("dialogue_mask", "float32", ["batch", "dialogue_tokens"])
-    dproj = linear(g, w, dia, DIM, DIM, "dialogue_proj")
-    keys = g.op("Concat", [view, mp, hist, dproj], axis=1)
-    mask = g.op("Concat", [ones_like_tokens(g, view), ones_like_tokens(g, mp), hmask, dmask], axis=1)
-    k = linear(g, w, keys, DIM, DIM, "k_proj")
-    v = linear(g, w, keys, DIM, DIM, "v_proj")
-    queries = g.weight("act_queries", w.normal(QUERIES, DIM, scale=0.5))
-    scores = g.op("MatMul", [queries, g.op("Transpose", [k], perm=[0, 2, 1])])   # [B,Q,T]
-    scores = g.op("Mul", [scores, g.const(1.0 / np.sqrt(DIM), np.float32)])
-    bias = g.op("Unsqueeze", [masked_bias(g, mask), g.const([1])])
-    attn = g.op("Softmax", [g.op("Add", [scores, bias])], axis=-1)
-    mixed = g.op("Add", [g.op("MatMul", [attn, v]), queries])
-    out = g.op("Tanh", [linear(g, w, mixed, DIM, DIM, "out")])
-    g.output(out, "act", "float32", ["batch", QUERIES, DIM])
-    return g.model()
-
-
-def heads(w: Weights) -> onnx.ModelProto:
-    g = GraphBuilder("tiny_heads")
-    act = g.input("act", "float32", ["batch", QUERIES, DIM])
-
-    def token(i: int) -> str:
-        s = g.op("Slice", [act, g.const([i]), g.const([i + 1]), g.const([1])])
-        return g.op("Squeeze", [s, g.const([1])])
-
-    h, v, s, p, q = (token(i) for i in range(QUERIES))
-    for name, src, n in [("horizontal", h, 2), ("vertical", v, 1), ("stop_logit", s, 1),
-                         ("progress_logit", p, 1), ("ask_logit", q, 1), ("grid_logits", h, 81),
-                         ("altitude_logits", v, 20), ("iou_progress_logit", p, 1)]:
-        g.output(linear(g, w, src, DIM, n, name), name, "float32", ["batch", n])
-    return g.model()
-
-
-def masked_mean(g: GraphBuilder, x: str, mask: str) -> str:
-    m = g.op("Unsqueeze", [mask, g.const([2])])
-    total = g.op("ReduceSum", [g.op("Mul", [x, m]), g.const([1])], keepdims=0)
-    count = g.op("Max", [g.op("ReduceSum", [m, g.const([1])], keepdims=0), g.const(1.0, np.float32)])
-    return g.op("Div", [total, count])
-
-
-def citynav_policy(w: Weights) -> onnx.ModelProto:
-    g = GraphBuilder("tiny_citynav_policy")
-    mp = g.input("map_tokens", "float32", ["batch", "map_tokens", DIM])
-    view = g.input("view_tokens", "float32", ["batch", "view_tokens", DIM])
-    hist = g.input("history_tokens", "float32", ["batch", "history_tokens", DIM])
-    hmask = g.input("history_mask", "float32", ["batch", "history_tokens"])
-    ins = g.input("instruction", "float32", ["batch", "instruction_tokens", DIM])
-    imask = g.input("instruction_mask", "float32", ["batch", "instruction_tokens"])
-    prev = g.input("prev_actions", "int64", ["batch", "prev"])
-    pooled = [
-        g.op("ReduceMean", [mp], axes=[1], keepdims=0),
-        g.op("ReduceMean", [view], axes=[1], keepdims=0),
-        masked_mean(g, hist, hmask),
-        masked_mean(g, ins, imask),
-        g.op("ReduceMean", [g.op("Gather", [g.weight("action.weight", w.normal(ACTION_VOCAB + 1, DIM, scale=0.5)), prev])],
-             axes=[1], keepdims=0),
-    ]
-    x = g.op("Concat", pooled, axis=1)
-    h = g.op("Relu", [linear(g, w, x, 5 * DIM, DIM, "fc1")])
-    g.output(linear(g, w, h, DIM, ACTION_VOCAB, "fc2"), "action_logits", "float32", ["batch", ACTION_VOCAB])
+    g.output(g.op("Mul", [h, m]), "last_hidden_state", "float32", ["batch", "seq", DIMS.text])
     return g.model()
 
 
@@ -222,50 +87,29 @@ def text_tokenizer() -> dict:
     }
 
 
-def graph_entry(bundle: Path, file: str, model: onnx.ModelProto, **extra) -> dict:
+def save_graph(manifest: dict, out: Path, role: str, model: onnx.ModelProto, **extra) -> None:
     onnx.checker.check_model(model)
-    path = bundle / file
+    path = out / f"{role}.onnx"
     onnx.save(model, path)
-    entry = {"file": file, "sha256": sha256(path), "optimization_level": "all",
-             "inputs": [value_info_spec(v) for v in model.graph.input],
-             "outputs": [value_info_spec(v) for v in model.graph.output]}
-    entry.update(extra)
-    return entry
-
-
-def sha256(path: Path) -> str:
-    import hashlib
-    return hashlib.sha256(path.read_bytes()).hexdigest()
+    mf.add_graph(manifest, role, path,
+                 inputs=[value_info_spec(v) for v in model.graph.input],
+                 outputs=[value_info_spec(v) for v in model.graph.output], **extra)
 
 
 def build(out: Path, seed: int) -> None:
     out.mkdir(parents=True, exist_ok=True)
     w = Weights(seed)
+    manifest = mf.new_manifest(
+        "tiny", f"Random-weight graphs with the default bundle's role contracts (seed {seed}); for tests only.", out)
     tok = text_tokenizer()
     (out / "text_tokenizer.json").write_text(json.dumps(tok, indent=1, sort_keys=True))
-    vocab = len(tok["model"]["vocab"])
-    preprocess = {"width": IMAGE, "height": IMAGE, "mean": [127.0, 127.0, 127.0], "std": [128.0, 128.0, 128.0],
-                  "resize_filter": "bilinear"}
-    graphs = {
-        "vision": graph_entry(out, "vision.onnx", vision(w), preprocess=preprocess),
-        "projector": graph_entry(out, "projector.onnx", projector(w)),
-        "sta": graph_entry(out, "sta.onnx", sta(w)),
-        "text_encoder": graph_entry(out, "text_encoder.onnx", text_encoder(w, vocab)),
-        "policy": graph_entry(out, "policy.onnx", policy(w)),
-        "heads": graph_entry(out, "heads.onnx", heads(w)),
-        "citynav_policy": graph_entry(out, "citynav_policy.onnx", citynav_policy(w)),
-    }
-    manifest = {
-        "schema_version": 1,
-        "name": "tiny",
-        "description": f"Random-weight graphs with the default bundle's role contracts (seed {seed}); for tests only.",
-        "graphs": graphs,
-        "tokenizers": {"text": {"file": "text_tokenizer.json", "sha256": sha256(out / "text_tokenizer.json"),
-                                "max_length": 128}},
-        "plugins": {},
-        "pipelines": {},
-    }
-    (out / "manifest.json").write_text(json.dumps(manifest, indent=2) + "\n")
+    save_graph(manifest, out, "vision", vision(w),
+               preprocess=mf.image_preprocess(IMAGE, IMAGE, [127.0] * 3, [128.0] * 3))
+    save_graph(manifest, out, "text_encoder", text_encoder(w, len(tok["model"]["vocab"])))
+    for role, make in GRAPHS:
+        save_graph(manifest, out, role, make(w, DIMS))
+    mf.add_tokenizer(manifest, "text", out / "text_tokenizer.json", max_length=128)
+    mf.write_manifest(out, manifest)
 
 
 def main() -> None:
