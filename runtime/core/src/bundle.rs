@@ -410,6 +410,51 @@ impl Bundle {
         })
     }
 
+    /// Opens one graph (a role's, or one of its variants) on its own, after checking its files and
+    /// contract; for tools and tests that look at a single graph.
+    pub fn open_graph(
+        &self,
+        role: &str,
+        variant: Option<&str>,
+        options: &LoadOptions,
+    ) -> Result<LoadedGraph> {
+        let spec = match variant {
+            None => self.manifest.graphs.get(role),
+            Some(v) => self.manifest.variants.get(role).and_then(|vs| vs.get(v)),
+        }
+        .ok_or_else(|| Error::Role {
+            bundle: self.dir.clone(),
+            role: role.into(),
+            message: format!(
+                "expected the manifest to have this graph (variant {variant:?}), found none"
+            ),
+        })?;
+        let label = match variant {
+            Some(v) => format!("{role} (variant {v})"),
+            None => role.to_string(),
+        };
+        let mut problems = Vec::new();
+        if self.check_pinned(Some(&label), &spec.file, &spec.sha256, &mut problems) {
+            for data in &spec.data_files {
+                self.check_pinned(Some(&label), &data.file, &data.sha256, &mut problems);
+            }
+        }
+        if !problems.is_empty() {
+            return Err(self.invalid(problems));
+        }
+        let rt = ort_env::runtime(options.ort_library.as_deref())?;
+        let (path, session) = self
+            .open_checked(rt, &label, spec, options)
+            .map_err(|p| self.invalid(p))?;
+        Ok(LoadedGraph {
+            role: role.into(),
+            variant: variant.map(str::to_string),
+            spec: spec.clone(),
+            path,
+            session: Mutex::new(session),
+        })
+    }
+
     fn invalid(&self, problems: Vec<Problem>) -> Error {
         Error::BundleInvalid {
             bundle: self.dir.clone(),

@@ -7,8 +7,10 @@
 
 pub mod bundle;
 pub mod contract;
+pub mod encoders;
 pub mod error;
 pub mod generate;
+pub mod image;
 pub mod manifest;
 pub mod npy;
 pub mod ort_env;

@@ -1,0 +1,189 @@
+//! The frozen encoders as the pipelines use them: pixels → (projected) visual tokens, and text →
+//! contextual states with their mask or one sentence embedding.
+
+use std::path::PathBuf;
+
+use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
+
+use crate::bundle::{LoadedBundle, LoadedGraph};
+use crate::error::{Error, Result};
+use crate::image::{preprocess_into, ImageView};
+use crate::manifest::ImagePreprocess;
+use crate::tensor::Tensor;
+
+/// Encodes images with a vision-role graph and, when given, the projector.
+pub struct VisionEncoder<'b> {
+    vision: &'b LoadedGraph,
+    projector: Option<&'b LoadedGraph>,
+    preprocess: ImagePreprocess,
+    pixels: Vec<f32>,
+}
+
+impl<'b> VisionEncoder<'b> {
+    /// `role` is `vision` or `map_vision`; `projector` adds the projector graph after it.
+    pub fn new(bundle: &'b LoadedBundle, role: &str, projector: bool) -> Result<VisionEncoder<'b>> {
+        let vision = bundle.graph(role)?;
+        let preprocess = vision.spec.preprocess.clone().ok_or_else(|| Error::Role {
+            bundle: bundle.bundle.dir.clone(),
+            role: role.into(),
+            message: "expected a `preprocess` entry for an image graph, found none".into(),
+        })?;
+        Ok(VisionEncoder {
+            vision,
+            projector: if projector {
+                Some(bundle.graph("projector")?)
+            } else {
+                None
+            },
+            preprocess,
+            pixels: Vec::new(),
+        })
+    }
+
+    pub fn input_size(&self) -> (u32, u32) {
+        (self.preprocess.width, self.preprocess.height)
+    }
+
+    /// Tokens [1, tokens, dim] of one image (projected when the encoder has a projector).
+    pub fn encode(&mut self, image: &ImageView<'_>) -> Result<Tensor> {
+        preprocess_into(image, &self.preprocess, &mut self.pixels);
+        let (w, h) = (
+            self.preprocess.width as usize,
+            self.preprocess.height as usize,
+        );
+        let pixels = Tensor::f32([1, 3, h, w], std::mem::take(&mut self.pixels));
+        let result = self.vision.run(&[("pixel_values", &pixels)]);
+        if let crate::tensor::TensorData::F32(v) = pixels.data {
+            self.pixels = v;
+        }
+        let tokens = take(result?, "tokens")?;
+        match self.projector {
+            None => Ok(tokens),
+            Some(p) => take(p.run(&[("features", &tokens)])?, "embeddings"),
+        }
+    }
+}
+
+fn take(mut outputs: std::collections::BTreeMap<String, Tensor>, name: &str) -> Result<Tensor> {
+    outputs.remove(name).ok_or_else(|| Error::Ort {
+        context: "reading graph outputs".into(),
+        message: format!("no output `{name}`"),
+    })
+}
+
+/// Contextual states of one text: [1, tokens, dim] and a mask of ones, one per token.
+#[derive(Debug, Clone)]
+pub struct TextStates {
+    pub states: Tensor,
+    pub mask: Vec<f32>,
+    pub tokens: usize,
+}
+
+/// The text encoder with its tokenizer (truncated to the tokenizer's `max_length`).
+pub struct TextEncoder<'b> {
+    graph: &'b LoadedGraph,
+    tokenizer: Tokenizer,
+    path: PathBuf,
+    max_length: usize,
+}
+
+impl<'b> TextEncoder<'b> {
+    pub fn new(bundle: &'b LoadedBundle) -> Result<TextEncoder<'b>> {
+        let graph = bundle.graph("text_encoder")?;
+        let spec = bundle
+            .bundle
+            .manifest
+            .tokenizers
+            .get("text")
+            .ok_or_else(|| Error::Role {
+                bundle: bundle.bundle.dir.clone(),
+                role: "text_encoder".into(),
+                message: "expected `tokenizers.text` in the manifest, found none".into(),
+            })?;
+        let path = bundle.bundle.dir.join(&spec.file);
+        let tok_err = |e: tokenizers::Error| Error::Tokenizer {
+            path: path.clone(),
+            message: e.to_string(),
+        };
+        let mut tokenizer = Tokenizer::from_file(&path).map_err(tok_err)?;
+        let max_length = spec.max_length.unwrap_or(128);
+        tokenizer
+            .with_truncation(Some(TruncationParams {
+                max_length,
+                strategy: TruncationStrategy::LongestFirst,
+                direction: TruncationDirection::Right,
+                stride: 0,
+            }))
+            .map_err(tok_err)?;
+        tokenizer.with_padding(None);
+        Ok(TextEncoder {
+            graph,
+            tokenizer,
+            path,
+            max_length,
+        })
+    }
+
+    pub fn max_length(&self) -> usize {
+        self.max_length
+    }
+
+    /// Token count of `text` before truncation (with special tokens), for dialogue budgeting.
+    pub fn count_tokens(&self, text: &str) -> Result<usize> {
+        let mut t = self.tokenizer.clone();
+        t.with_truncation(None).map_err(|e| self.tok_err(e))?;
+        Ok(t.encode(text, true).map_err(|e| self.tok_err(e))?.len())
+    }
+
+    fn tok_err(&self, e: tokenizers::Error) -> Error {
+        Error::Tokenizer {
+            path: self.path.clone(),
+            message: e.to_string(),
+        }
+    }
+
+    pub fn encode(&self, text: &str) -> Result<TextStates> {
+        let enc = self
+            .tokenizer
+            .encode(text, true)
+            .map_err(|e| self.tok_err(e))?;
+        let n = enc.len();
+        let ids: Vec<i64> = enc.get_ids().iter().map(|&i| i as i64).collect();
+        let types: Vec<i64> = enc.get_type_ids().iter().map(|&i| i as i64).collect();
+        let ids = Tensor::i64([1, n], ids);
+        let mask = Tensor::i64([1, n], vec![1; n]);
+        let types = Tensor::i64([1, n], types);
+        let mut inputs = vec![("input_ids", &ids), ("attention_mask", &mask)];
+        if self
+            .graph
+            .spec
+            .inputs
+            .iter()
+            .any(|t| t.name == "token_type_ids")
+        {
+            inputs.push(("token_type_ids", &types));
+        }
+        let states = take(self.graph.run(&inputs)?, "last_hidden_state")?;
+        Ok(TextStates {
+            states,
+            mask: vec![1.0; n],
+            tokens: n,
+        })
+    }
+
+    /// Sentence embedding: mean over tokens, then L2 normalisation (the MiniLM convention).
+    pub fn embed(&self, text: &str) -> Result<Vec<f32>> {
+        let s = self.encode(text)?;
+        let dim = *s.states.shape.last().unwrap_or(&0);
+        let data = s.states.as_f32().unwrap_or_default();
+        let mut out = vec![0.0f32; dim];
+        for row in data.chunks_exact(dim) {
+            out.iter_mut().zip(row).for_each(|(o, v)| *o += v);
+        }
+        let n = s.tokens.max(1) as f32;
+        out.iter_mut().for_each(|o| *o /= n);
+        let norm = out.iter().map(|v| v * v).sum::<f32>().sqrt().max(1e-12);
+        out.iter_mut().for_each(|o| *o /= norm);
+        Ok(out)
+    }
+}

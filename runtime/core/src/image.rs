@@ -1,0 +1,157 @@
+//! Camera images as hosts hand them over (RGB8 rows with a stride) and their conversion into the
+//! vision graph's normalised NCHW input, following the bundle's preprocessing.
+
+use crate::error::{Error, Result};
+use crate::manifest::{ImagePreprocess, ResizeFilter};
+
+/// A borrowed RGB8 image: `height` rows of `stride` bytes, each starting with `width` RGB pixels.
+#[derive(Debug, Clone, Copy)]
+pub struct ImageView<'a> {
+    pub width: usize,
+    pub height: usize,
+    pub stride: usize,
+    pub data: &'a [u8],
+}
+
+impl<'a> ImageView<'a> {
+    /// Checks the geometry against the buffer so that no later access can go out of bounds.
+    pub fn new(
+        width: usize,
+        height: usize,
+        stride: usize,
+        data: &'a [u8],
+    ) -> Result<ImageView<'a>> {
+        let bad = |expected: String, found: String| Error::InvalidInput {
+            what: "image".into(),
+            expected,
+            found,
+        };
+        if width == 0 || height == 0 {
+            return Err(bad("a non-empty image".into(), format!("{width}×{height}")));
+        }
+        if stride < width * 3 {
+            return Err(bad(
+                format!(
+                    "a row stride of at least {} bytes (3 × width {width})",
+                    width * 3
+                ),
+                format!("stride {stride}"),
+            ));
+        }
+        let need = stride * (height - 1) + width * 3;
+        if data.len() < need {
+            return Err(bad(
+                format!("at least {need} bytes for {width}×{height} RGB8 with stride {stride}"),
+                format!("{} bytes", data.len()),
+            ));
+        }
+        Ok(ImageView {
+            width,
+            height,
+            stride,
+            data,
+        })
+    }
+
+    /// A tightly packed image (`stride = 3 · width`).
+    pub fn packed(width: usize, height: usize, data: &'a [u8]) -> Result<ImageView<'a>> {
+        ImageView::new(width, height, width * 3, data)
+    }
+
+    #[inline]
+    fn px(&self, x: usize, y: usize, c: usize) -> f32 {
+        self.data[y * self.stride + x * 3 + c] as f32
+    }
+}
+
+/// Resizes (bilinear with half-pixel centres, or nearest) and normalises into `out`, laid out as
+/// [3, height, width]. `out` is reused across calls so the hot loop does not allocate.
+pub fn preprocess_into(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut Vec<f32>) {
+    let (w, h) = (pp.width as usize, pp.height as usize);
+    out.clear();
+    out.resize(3 * w * h, 0.0);
+    let sx = img.width as f32 / w as f32;
+    let sy = img.height as f32 / h as f32;
+    let inv_std = [1.0 / pp.std[0], 1.0 / pp.std[1], 1.0 / pp.std[2]];
+    let plane = w * h;
+    for y in 0..h {
+        let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (img.height - 1) as f32);
+        let (y0, ty) = (fy.floor() as usize, fy - fy.floor());
+        let y1 = (y0 + 1).min(img.height - 1);
+        for x in 0..w {
+            let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (img.width - 1) as f32);
+            let (x0, tx) = (fx.floor() as usize, fx - fx.floor());
+            let x1 = (x0 + 1).min(img.width - 1);
+            for c in 0..3 {
+                let v = match pp.resize_filter {
+                    ResizeFilter::Nearest => {
+                        let nx = (((x as f32 + 0.5) * sx) as usize).min(img.width - 1);
+                        let ny = (((y as f32 + 0.5) * sy) as usize).min(img.height - 1);
+                        img.px(nx, ny, c)
+                    }
+                    ResizeFilter::Bilinear => {
+                        let top = img.px(x0, y0, c) * (1.0 - tx) + img.px(x1, y0, c) * tx;
+                        let bottom = img.px(x0, y1, c) * (1.0 - tx) + img.px(x1, y1, c) * tx;
+                        top * (1.0 - ty) + bottom * ty
+                    }
+                };
+                out[c * plane + y * w + x] = (v - pp.mean[c]) * inv_std[c];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn pp(w: u32, h: u32, filter: ResizeFilter) -> ImagePreprocess {
+        ImagePreprocess {
+            width: w,
+            height: h,
+            mean: [127.0, 127.0, 127.0],
+            std: [128.0, 128.0, 128.0],
+            resize_filter: filter,
+        }
+    }
+
+    #[test]
+    fn geometry_is_checked_against_the_buffer() {
+        let data = vec![0u8; 4 * 3 * 2];
+        assert!(ImageView::new(4, 2, 12, &data).is_ok());
+        let e = ImageView::new(4, 3, 12, &data).unwrap_err().to_string();
+        assert!(
+            e.contains("at least 36 bytes") && e.contains("found 24 bytes"),
+            "{e}"
+        );
+        let e = ImageView::new(4, 2, 10, &data).unwrap_err().to_string();
+        assert!(e.contains("stride of at least 12"), "{e}");
+    }
+
+    #[test]
+    fn same_size_bilinear_is_identity_then_normalised_and_stride_is_honoured() {
+        // 2×2 image stored with 2 bytes of row padding.
+        let data = [
+            10, 20, 30, 40, 50, 60, 0, 0, 70, 80, 90, 100, 110, 120, 0, 0,
+        ];
+        let img = ImageView::new(2, 2, 8, &data).unwrap();
+        let mut out = Vec::new();
+        preprocess_into(&img, &pp(2, 2, ResizeFilter::Bilinear), &mut out);
+        let n = |v: f32| (v - 127.0) / 128.0;
+        // Red plane, then green, then blue.
+        assert_eq!(&out[0..4], &[n(10.0), n(40.0), n(70.0), n(100.0)]);
+        assert_eq!(&out[4..8], &[n(20.0), n(50.0), n(80.0), n(110.0)]);
+        assert_eq!(&out[8..12], &[n(30.0), n(60.0), n(90.0), n(120.0)]);
+    }
+
+    #[test]
+    fn downscale_by_two_averages_each_block() {
+        // 4×1 → 2×1: half-pixel centres fall midway between pixel pairs.
+        let data = [0, 0, 0, 100, 100, 100, 200, 200, 200, 250, 250, 250];
+        let img = ImageView::packed(4, 1, &data).unwrap();
+        let mut out = Vec::new();
+        preprocess_into(&img, &pp(2, 1, ResizeFilter::Bilinear), &mut out);
+        assert!((out[0] * 128.0 + 127.0 - 50.0).abs() < 1e-4);
+        assert!((out[1] * 128.0 + 127.0 - 225.0).abs() < 1e-4);
+    }
+}

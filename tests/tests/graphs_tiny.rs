@@ -1,0 +1,171 @@
+//! The tiny bundle's graphs through the real ONNX Runtime: encoders, contract checks on inputs.
+
+use aeronav_core::bundle::{Bundle, LoadOptions};
+use aeronav_core::encoders::{TextEncoder, VisionEncoder};
+use aeronav_core::image::ImageView;
+use aeronav_core::Tensor;
+use aeronav_tests::tiny_bundle;
+
+fn checkerboard(w: usize, h: usize, phase: usize) -> Vec<u8> {
+    let mut v = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            let on = ((x / 8 + y / 8 + phase) % 2) as u8;
+            v.extend_from_slice(&[on * 200, 40, 255 - on * 200]);
+        }
+    }
+    v
+}
+
+#[test]
+fn vision_encoder_gives_projected_tokens_that_depend_on_the_image() {
+    let loaded = Bundle::open(tiny_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap();
+    let mut enc = VisionEncoder::new(&loaded, "vision", true).unwrap();
+    let a = checkerboard(64, 48, 0);
+    let b = checkerboard(64, 48, 1);
+    let ta = enc.encode(&ImageView::packed(64, 48, &a).unwrap()).unwrap();
+    let ta2 = enc.encode(&ImageView::packed(64, 48, &a).unwrap()).unwrap();
+    let tb = enc.encode(&ImageView::packed(64, 48, &b).unwrap()).unwrap();
+    assert_eq!(ta.shape, vec![1, 16, 16]);
+    assert_eq!(ta, ta2, "same image, same tokens");
+    let diff: f32 = ta
+        .as_f32()
+        .unwrap()
+        .iter()
+        .zip(tb.as_f32().unwrap())
+        .map(|(x, y)| (x - y).abs())
+        .sum();
+    assert!(
+        diff > 1e-2,
+        "different images should give different tokens (diff {diff})"
+    );
+}
+
+#[test]
+fn wrong_input_shape_and_dtype_are_named_before_onnx_runtime_runs() {
+    let loaded = Bundle::open(tiny_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap();
+    let vision = loaded.graph("vision").unwrap();
+    let wrong = Tensor::f32([1, 3, 16, 32], vec![0.0; 3 * 16 * 32]);
+    let e = vision
+        .run(&[("pixel_values", &wrong)])
+        .unwrap_err()
+        .to_string();
+    assert_eq!(
+        e,
+        "role vision: input `pixel_values`: expected shape [batch, 3, 32, 32], found shape [1, 3, 16, 32]"
+    );
+    let ids = Tensor::i64([1, 3, 32, 32], vec![0; 3 * 32 * 32]);
+    let e = vision
+        .run(&[("pixel_values", &ids)])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("expected dtype float32, found dtype int64"),
+        "{e}"
+    );
+    let e = vision.run(&[]).unwrap_err().to_string();
+    assert!(
+        e.contains(
+            "input `pixel_values`: expected a float32 tensor [batch, 3, 32, 32], found nothing"
+        ),
+        "{e}"
+    );
+
+    let sta = loaded.graph("sta").unwrap();
+    let q = Tensor::f32([2, 4, 16], vec![0.0; 128]);
+    let ctx = Tensor::f32([3, 3, 5, 16], vec![0.0; 720]);
+    let mask = Tensor::f32([3, 3, 5], vec![1.0; 45]);
+    let step = Tensor::i64([3, 1], vec![0, 1, 2]);
+    let e = sta
+        .run(&[
+            ("query", &q),
+            ("context", &ctx),
+            ("context_mask", &mask),
+            ("step_index", &step),
+        ])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains(
+            "input `context`: expected dimension `steps` = 2 as in the other inputs, found 3"
+        ),
+        "{e}"
+    );
+}
+
+#[test]
+fn sta_masks_out_cells() {
+    // With every cell of one radius masked but one, that radius attends to exactly that cell, so
+    // changing any masked cell must not change the output.
+    let loaded = Bundle::open(tiny_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap();
+    let sta = loaded.graph("sta").unwrap();
+    let q = Tensor::f32(
+        [1, 2, 16],
+        (0..32).map(|i| (i as f32 * 0.1).sin()).collect(),
+    );
+    let mut ctx_data: Vec<f32> = (0..3 * 4 * 16).map(|i| (i as f32 * 0.37).cos()).collect();
+    let mut mask = vec![1.0f32; 12];
+    mask[1..4].iter_mut().for_each(|m| *m = 0.0); // radius 0: only cell 0 valid
+    let run = |ctx: &[f32]| {
+        let ctx = Tensor::f32([1, 3, 4, 16], ctx.to_vec());
+        let m = Tensor::f32([1, 3, 4], mask.clone());
+        let step = Tensor::i64([1, 1], vec![3]);
+        sta.run(&[
+            ("query", &q),
+            ("context", &ctx),
+            ("context_mask", &m),
+            ("step_index", &step),
+        ])
+        .unwrap()
+        .remove("history")
+        .unwrap()
+    };
+    let before = run(&ctx_data);
+    assert_eq!(before.shape, vec![1, 6, 16]);
+    ctx_data[2 * 16 + 5] += 10.0; // radius 0, cell 2 (masked)
+    let after = run(&ctx_data);
+    let first_radius = |t: &Tensor| t.as_f32().unwrap()[..2 * 16].to_vec();
+    let max_diff = first_radius(&before)
+        .iter()
+        .zip(first_radius(&after))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(
+        max_diff < 1e-5,
+        "masked cell changed the output by {max_diff}"
+    );
+    ctx_data[5] += 10.0; // radius 0, cell 0 (valid)
+    let changed = run(&ctx_data);
+    assert_ne!(first_radius(&changed), first_radius(&after));
+}
+
+#[test]
+fn text_encoder_embeddings_are_unit_length_and_distinguish_sentences() {
+    let loaded = Bundle::open(tiny_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap();
+    let enc = TextEncoder::new(&loaded).unwrap();
+    let a = enc.embed("fly to the red roof past the pond").unwrap();
+    let b = enc.embed("turn left at the green park").unwrap();
+    let norm = |v: &[f32]| v.iter().map(|x| x * x).sum::<f32>().sqrt();
+    assert!((norm(&a) - 1.0).abs() < 1e-5 && (norm(&b) - 1.0).abs() < 1e-5);
+    let cos: f32 = a.iter().zip(&b).map(|(x, y)| x * y).sum();
+    assert!(cos < 0.999, "cosine {cos}");
+    let long = "fly ".repeat(500);
+    assert_eq!(enc.count_tokens(&long).unwrap(), 502);
+    assert_eq!(
+        enc.encode(&long).unwrap().tokens,
+        128,
+        "truncated to the tokenizer's max_length"
+    );
+}
