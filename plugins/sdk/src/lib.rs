@@ -42,7 +42,7 @@ pub use aeronav_plugin_abi as abi;
 pub use aeronav_plugin_abi::{DType, Dim, Element, PluginKind, Shape, Status, TensorView};
 pub use config::Config;
 pub use error::PluginError;
-pub use inputs::{FloatElement, Inputs, Tensor};
+pub use inputs::{require_finite, FloatElement, Inputs, Tensor};
 pub use outputs::{OutputElement, Outputs};
 pub use serde_json;
 

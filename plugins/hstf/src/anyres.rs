@@ -1,0 +1,221 @@
+//! AnyRes tiling of R_t (as in LLaVA-NeXT / LLaVA-OneVision): pick the tile grid that keeps the
+//! most resolution, resize R_t into the grid's mosaic keeping its aspect ratio, pad with zeros,
+//! and cut the mosaic into tiles at the vision encoder's input size; plus one global view.
+//!
+//! Sizes are computed with exact integer arithmetic where the reference code uses floats, so that
+//! borderline cases (e.g. `ceil(224.00000000000003)`) cannot change a size by one pixel.
+
+use crate::raster::{Filter, RgbRect};
+
+/// A tile grid: `rows × cols` tiles.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Grid {
+    pub rows: usize,
+    pub cols: usize,
+}
+
+/// Every grid with at most `max_tiles` tiles, ordered by rows then columns.
+pub fn grids_up_to(max_tiles: usize) -> Vec<Grid> {
+    let mut grids = Vec::new();
+    for rows in 1..=max_tiles {
+        for cols in 1..=max_tiles / rows {
+            grids.push(Grid { rows, cols });
+        }
+    }
+    grids
+}
+
+/// LLaVA's `select_best_resolution`: the grid whose mosaic (`cols·tile × rows·tile`) keeps the
+/// largest effective resolution of a `width × height` image after an aspect-preserving fit
+/// (capped at the original resolution), ties broken by the least wasted area, then by order.
+pub fn select_grid(width: usize, height: usize, tile: usize, grids: &[Grid]) -> Grid {
+    let mut best = grids[0];
+    let mut best_effective = 0usize;
+    let mut best_wasted = usize::MAX;
+    for &g in grids {
+        let (tw, th) = (g.cols * tile, g.rows * tile);
+        // scale = min(tw / width, th / height), applied with floor as Python's int() does.
+        let (dw, dh) = if tw * height <= th * width {
+            (tw, height * tw / width)
+        } else {
+            (width * th / height, th)
+        };
+        let effective = (dw * dh).min(width * height);
+        let wasted = tw * th - effective;
+        if effective > best_effective || (effective == best_effective && wasted < best_wasted) {
+            best = g;
+            best_effective = effective;
+            best_wasted = wasted;
+        }
+    }
+    best
+}
+
+/// Where a `width × height` source lands inside a target image: scaled to `new_w × new_h` and
+/// pasted at integer offset `(off_u, off_v)`; target pixels outside are zero.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Fit {
+    pub src_w: usize,
+    pub src_h: usize,
+    pub new_w: usize,
+    pub new_h: usize,
+    pub off_u: usize,
+    pub off_v: usize,
+}
+
+impl Fit {
+    /// LLaVA's `resize_and_pad_image`: aspect-preserving resize to fit `target_w × target_h`,
+    /// rounding the shorter side up, centred with integer offsets.
+    pub fn resize_and_pad(width: usize, height: usize, target_w: usize, target_h: usize) -> Fit {
+        let (new_w, new_h) = if target_w * height < target_h * width {
+            // scale_w < scale_h: width fills the target.
+            (target_w, (height * target_w).div_ceil(width).min(target_h))
+        } else {
+            ((width * target_h).div_ceil(height).min(target_w), target_h)
+        };
+        Fit {
+            src_w: width,
+            src_h: height,
+            new_w,
+            new_h,
+            off_u: (target_w - new_w) / 2,
+            off_v: (target_h - new_h) / 2,
+        }
+    }
+
+    /// Plain resize to the whole target (aspect ratio not kept).
+    pub fn stretch(width: usize, height: usize, target_w: usize, target_h: usize) -> Fit {
+        Fit {
+            src_w: width,
+            src_h: height,
+            new_w: target_w,
+            new_h: target_h,
+            off_u: 0,
+            off_v: 0,
+        }
+    }
+
+    pub fn scale_u(&self) -> f64 {
+        self.new_w as f64 / self.src_w as f64
+    }
+
+    pub fn scale_v(&self) -> f64 {
+        self.new_h as f64 / self.src_h as f64
+    }
+
+    /// Renders the window `[row0, row0 + rows) × [col0, col0 + cols)` of the target image into
+    /// `out` (`rows × cols × 3`), sampling `src` at each target pixel centre.
+    #[allow(clippy::too_many_arguments)]
+    pub fn render_window(
+        &self,
+        src: &RgbRect<'_>,
+        filter: Filter,
+        row0: usize,
+        col0: usize,
+        rows: usize,
+        cols: usize,
+        out: &mut [u8],
+    ) {
+        let (su, sv) = (self.scale_u(), self.scale_v());
+        for r in 0..rows {
+            let tr = row0 + r;
+            let line = &mut out[3 * r * cols..3 * (r + 1) * cols];
+            if tr < self.off_v || tr >= self.off_v + self.new_h {
+                line.fill(0);
+                continue;
+            }
+            let v = (tr - self.off_v) as f64 + 0.5;
+            let v = v / sv;
+            for c in 0..cols {
+                let tc = col0 + c;
+                let px = &mut line[3 * c..3 * c + 3];
+                if tc < self.off_u || tc >= self.off_u + self.new_w {
+                    px.fill(0);
+                    continue;
+                }
+                let u = ((tc - self.off_u) as f64 + 0.5) / su;
+                px.copy_from_slice(&src.sample(u, v, filter));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn grid_selection_follows_llava() {
+        let grids = grids_up_to(4);
+        assert_eq!(
+            grids,
+            vec![
+                Grid { rows: 1, cols: 1 },
+                Grid { rows: 1, cols: 2 },
+                Grid { rows: 1, cols: 3 },
+                Grid { rows: 1, cols: 4 },
+                Grid { rows: 2, cols: 1 },
+                Grid { rows: 2, cols: 2 },
+                Grid { rows: 3, cols: 1 },
+                Grid { rows: 4, cols: 1 },
+            ]
+        );
+        // Small images fit any grid without loss: the least wasted area (1×1) wins.
+        assert_eq!(select_grid(100, 60, 224, &grids), Grid { rows: 1, cols: 1 });
+        // 448×224 fits 1×2 exactly (effective 100352, nothing wasted).
+        assert_eq!(
+            select_grid(448, 224, 224, &grids),
+            Grid { rows: 1, cols: 2 }
+        );
+        // 400×400: 2×2 keeps all 160000 pixels; 1×1 only 224² = 50176.
+        assert_eq!(
+            select_grid(400, 400, 224, &grids),
+            Grid { rows: 2, cols: 2 }
+        );
+        // 224×700 (tall): 3×1 → scale min(224/224, 672/700) = 0.96 → 215×672 = 144480;
+        // 4×1 → scale 1 → 156800 = all; so 4×1.
+        assert_eq!(
+            select_grid(224, 700, 224, &grids),
+            Grid { rows: 4, cols: 1 }
+        );
+    }
+
+    #[test]
+    fn resize_and_pad_sizes_and_offsets() {
+        // 300×100 into 448×224: scale_w = 1.493 < scale_h = 2.24 → 448 × ceil(149.33) = 150,
+        // offset ((448 − 448) / 2, (224 − 150) / 2) = (0, 37).
+        let f = Fit::resize_and_pad(300, 100, 448, 224);
+        assert_eq!((f.new_w, f.new_h, f.off_u, f.off_v), (448, 150, 0, 37));
+        // Tall source: width rounds up.
+        let f = Fit::resize_and_pad(10, 30, 224, 224);
+        assert_eq!((f.new_w, f.new_h, f.off_u, f.off_v), (75, 224, 74, 0));
+        // Exact fits need no float luck: 4×2 into 448×224 is 448×224, not 448×225.
+        let f = Fit::resize_and_pad(4, 2, 448, 224);
+        assert_eq!((f.new_w, f.new_h), (448, 224));
+    }
+
+    #[test]
+    fn nearest_render_of_a_known_pattern() {
+        // Source 2×1: red, green. Target 4×4 with pad: new 4×2 at offset (0, 1).
+        let data = [255, 0, 0, 0, 255, 0];
+        let src = RgbRect {
+            data: &data,
+            stride: 2,
+            row0: 0,
+            col0: 0,
+            rows: 1,
+            cols: 2,
+        };
+        let f = Fit::resize_and_pad(2, 1, 4, 4);
+        assert_eq!((f.new_w, f.new_h, f.off_u, f.off_v), (4, 2, 0, 1));
+        let mut out = vec![9u8; 4 * 4 * 3];
+        f.render_window(&src, Filter::Nearest, 0, 0, 4, 4, &mut out);
+        let px = |r: usize, c: usize| [out[3 * (4 * r + c)], out[3 * (4 * r + c) + 1]];
+        assert_eq!(px(0, 0), [0, 0], "padding row");
+        assert_eq!(px(1, 0), [255, 0]);
+        assert_eq!(px(1, 1), [255, 0]);
+        assert_eq!(px(2, 2), [0, 255]);
+        assert_eq!(px(2, 3), [0, 255]);
+        assert_eq!(px(3, 3), [0, 0], "padding row");
+    }
+}

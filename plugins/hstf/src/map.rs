@@ -1,0 +1,548 @@
+//! The world-aligned global map M_t: views pasted at their geolocation, an explored mask, and the
+//! incrementally kept bounding rectangle of explored pixels (R_t).
+
+use crate::affine::Affine;
+use crate::raster::{Filter, RgbImage, RgbRect};
+
+/// Where a view was taken: centre `(x, y)` in metres (x east, y north), the side of the square
+/// ground footprint across the image (metres), and the compass heading in degrees (0 = north/+y,
+/// 90 = east/+x). The image's top row is the footprint's front edge, its left column the left edge.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ViewPose {
+    pub x: f64,
+    pub y: f64,
+    pub side_m: f64,
+    pub heading_deg: f64,
+}
+
+/// How the canvas is laid out.
+#[derive(Debug, Clone, PartialEq)]
+pub struct MapConfig {
+    /// Ground resolution of the canvas.
+    pub meters_per_pixel: f64,
+    /// The canvas is `size_px × size_px`; this bounds memory (4 bytes per pixel).
+    pub size_px: usize,
+    /// `(x_min, y_max)`: world position of the canvas's top-left corner. `None`: each episode's
+    /// canvas is centred on its first view, snapped to the pixel grid.
+    pub origin: Option<(f64, f64)>,
+    /// How a view is sampled when pasted.
+    pub filter: Filter,
+}
+
+/// A rectangle of canvas pixels.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PixelRect {
+    pub row0: usize,
+    pub col0: usize,
+    pub rows: usize,
+    pub cols: usize,
+}
+
+impl PixelRect {
+    fn union(self, other: PixelRect) -> PixelRect {
+        let row0 = self.row0.min(other.row0);
+        let col0 = self.col0.min(other.col0);
+        let row1 = (self.row0 + self.rows).max(other.row0 + other.rows);
+        let col1 = (self.col0 + self.cols).max(other.col0 + other.cols);
+        PixelRect {
+            row0,
+            col0,
+            rows: row1 - row0,
+            cols: col1 - col0,
+        }
+    }
+}
+
+/// What one paste did.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct PasteStats {
+    /// Canvas pixels written by this view.
+    pub painted: u64,
+    /// Of those, pixels that were unexplored before.
+    pub newly_explored: u64,
+    /// Footprint pixels that fell outside the canvas and were dropped.
+    pub clipped: u64,
+}
+
+/// Why a view could not be pasted.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum PasteError {
+    /// The image is empty or its byte length does not match its size.
+    View(String),
+    /// The pose is not finite or the side is not positive.
+    Pose(String),
+}
+
+impl std::fmt::Display for PasteError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            PasteError::View(m) | PasteError::Pose(m) => f.write_str(m),
+        }
+    }
+}
+
+/// The global map of one episode.
+pub struct GlobalMap {
+    cfg: MapConfig,
+    origin: Option<(f64, f64)>,
+    rgb: Vec<u8>,
+    explored: Vec<u8>,
+    bbox: Option<PixelRect>,
+    explored_count: u64,
+}
+
+impl GlobalMap {
+    pub fn new(cfg: MapConfig) -> GlobalMap {
+        GlobalMap {
+            origin: cfg.origin,
+            cfg,
+            rgb: Vec::new(),
+            explored: Vec::new(),
+            bbox: None,
+            explored_count: 0,
+        }
+    }
+
+    pub fn config(&self) -> &MapConfig {
+        &self.cfg
+    }
+
+    /// Starts a new episode. Only the explored rectangle is cleared (everything outside it is
+    /// still zero), so the cost is that of the last episode's map, not of the whole canvas.
+    pub fn reset(&mut self) {
+        if let Some(r) = self.bbox {
+            let n = self.cfg.size_px;
+            for row in r.row0..r.row0 + r.rows {
+                let a = row * n + r.col0;
+                self.explored[a..a + r.cols].fill(0);
+                self.rgb[3 * a..3 * (a + r.cols)].fill(0);
+            }
+        }
+        self.bbox = None;
+        self.explored_count = 0;
+        self.origin = self.cfg.origin;
+    }
+
+    /// The bounding rectangle of explored pixels (R_t), `None` before anything was painted.
+    pub fn region(&self) -> Option<PixelRect> {
+        self.bbox
+    }
+
+    pub fn explored_pixels(&self) -> u64 {
+        self.explored_count
+    }
+
+    /// World → canvas pixel coordinates; `None` before the first view fixed the origin.
+    pub fn canvas_from_world(&self) -> Option<Affine> {
+        let (x_min, y_max) = self.origin?;
+        let k = 1.0 / self.cfg.meters_per_pixel;
+        Some(Affine {
+            m: [[k, 0.0, -x_min * k], [0.0, -k, y_max * k]],
+        })
+    }
+
+    /// World → R_t pixel coordinates.
+    pub fn region_from_world(&self) -> Option<Affine> {
+        let r = self.bbox?;
+        Some(self.canvas_from_world()?.then_scale_offset(
+            1.0,
+            1.0,
+            -(r.col0 as f64),
+            -(r.row0 as f64),
+        ))
+    }
+
+    /// `[x_min, y_min, x_max, y_max]` of R_t in world metres.
+    pub fn region_bounds(&self) -> Option<[f64; 4]> {
+        let r = self.bbox?;
+        let (x0, y1) = self.origin?;
+        let mpp = self.cfg.meters_per_pixel;
+        Some([
+            x0 + r.col0 as f64 * mpp,
+            y1 - (r.row0 + r.rows) as f64 * mpp,
+            x0 + (r.col0 + r.cols) as f64 * mpp,
+            y1 - r.row0 as f64 * mpp,
+        ])
+    }
+
+    /// R_t as a raster view into the canvas (unexplored pixels are zero).
+    pub fn region_raster(&self) -> Option<RgbRect<'_>> {
+        let r = self.bbox?;
+        Some(RgbRect {
+            data: &self.rgb,
+            stride: self.cfg.size_px,
+            row0: r.row0,
+            col0: r.col0,
+            rows: r.rows,
+            cols: r.cols,
+        })
+    }
+
+    /// Copies R_t's explored mask (1 = explored) into `out` (`rows × cols`).
+    pub fn copy_region_mask(&self, out: &mut [u8]) {
+        let Some(r) = self.bbox else { return };
+        let n = self.cfg.size_px;
+        for (i, dst) in out.chunks_exact_mut(r.cols).take(r.rows).enumerate() {
+            let a = (r.row0 + i) * n + r.col0;
+            dst.copy_from_slice(&self.explored[a..a + r.cols]);
+        }
+    }
+
+    /// Pastes one view at its geolocation. Later views overwrite earlier ones where they overlap.
+    /// A canvas pixel belongs to the footprint when its centre does. The cost is proportional to
+    /// the footprint's area in canvas pixels, whatever the length of the history.
+    pub fn paste(&mut self, view: &RgbImage<'_>, pose: ViewPose) -> Result<PasteStats, PasteError> {
+        let (w, h) = (view.width, view.height);
+        if w == 0 || h == 0 || view.data.len() != w * h * 3 {
+            return Err(PasteError::View(format!(
+                "must be a non-empty RGB8 image, found {w}×{h} with {} bytes",
+                view.data.len()
+            )));
+        }
+        if !(pose.x.is_finite() && pose.y.is_finite() && pose.heading_deg.is_finite()) {
+            return Err(PasteError::Pose("x, y and heading must be finite".into()));
+        }
+        if !(pose.side_m.is_finite() && pose.side_m > 0.0) {
+            return Err(PasteError::Pose(format!(
+                "the view side must be a positive number of metres, found {}",
+                pose.side_m
+            )));
+        }
+        let mpp = self.cfg.meters_per_pixel;
+        let n = self.cfg.size_px;
+        let (x_min, y_max) = *self.origin.get_or_insert_with(|| {
+            let extent = n as f64 * mpp;
+            let x_min = ((pose.x - extent / 2.0) / mpp).floor() * mpp;
+            let y_min = ((pose.y - extent / 2.0) / mpp).floor() * mpp;
+            (x_min, y_min + extent)
+        });
+        if self.rgb.is_empty() {
+            // Zeroed allocations come from untouched pages: memory is committed as views land.
+            self.rgb = vec![0; n * n * 3];
+            self.explored = vec![0; n * n];
+        }
+
+        // View pixels per metre (square pixels: the footprint is side × side·h/w).
+        let k = w as f64 / pose.side_m;
+        let (sin_h, cos_h) = pose.heading_deg.to_radians().sin_cos();
+        let half_across = pose.side_m / 2.0;
+        let half_along = pose.side_m * h as f64 / w as f64 / 2.0;
+        // Canvas-pixel bounding box of the footprint's corners.
+        let (mut u_lo, mut u_hi, mut v_lo, mut v_hi) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
+        for (sa, sf) in [(-1.0, -1.0), (-1.0, 1.0), (1.0, -1.0), (1.0, 1.0)] {
+            // right = (cos h, −sin h), forward = (sin h, cos h)
+            let x = pose.x + sa * half_across * cos_h + sf * half_along * sin_h;
+            let y = pose.y - sa * half_across * sin_h + sf * half_along * cos_h;
+            let (u, v) = ((x - x_min) / mpp, (y_max - y) / mpp);
+            u_lo = u_lo.min(u);
+            u_hi = u_hi.max(u);
+            v_lo = v_lo.min(v);
+            v_hi = v_hi.max(v);
+        }
+        let col_lo = (u_lo.floor() as i64) - 1;
+        let col_hi = (u_hi.ceil() as i64) + 1;
+        let row_lo = (v_lo.floor() as i64) - 1;
+        let row_hi = (v_hi.ceil() as i64) + 1;
+
+        let mut stats = PasteStats::default();
+        let (mut r_min, mut r_max, mut c_min, mut c_max) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
+        let (wf, hf) = (w as f64, h as f64);
+        for row in row_lo..=row_hi {
+            let dy = y_max - (row as f64 + 0.5) * mpp - pose.y;
+            let inside_rows = row >= 0 && (row as usize) < n;
+            for col in col_lo..=col_hi {
+                let dx = x_min + (col as f64 + 0.5) * mpp - pose.x;
+                // Position of the canvas pixel centre in view pixel coordinates.
+                let uc = k * (dx * cos_h - dy * sin_h) + wf / 2.0;
+                let vr = hf / 2.0 - k * (dx * sin_h + dy * cos_h);
+                if !(uc >= 0.0 && uc < wf && vr >= 0.0 && vr < hf) {
+                    continue;
+                }
+                if !(inside_rows && col >= 0 && (col as usize) < n) {
+                    stats.clipped += 1;
+                    continue;
+                }
+                let rgb = match self.cfg.filter {
+                    Filter::Nearest => view.nearest(uc, vr),
+                    Filter::Bilinear => view.bilinear(uc, vr),
+                };
+                let idx = row as usize * n + col as usize;
+                self.rgb[3 * idx..3 * idx + 3].copy_from_slice(&rgb);
+                if self.explored[idx] == 0 {
+                    self.explored[idx] = 1;
+                    stats.newly_explored += 1;
+                }
+                stats.painted += 1;
+                r_min = r_min.min(row);
+                r_max = r_max.max(row);
+                c_min = c_min.min(col);
+                c_max = c_max.max(col);
+            }
+        }
+        if stats.painted > 0 {
+            let rect = PixelRect {
+                row0: r_min as usize,
+                col0: c_min as usize,
+                rows: (r_max - r_min + 1) as usize,
+                cols: (c_max - c_min + 1) as usize,
+            };
+            self.bbox = Some(match self.bbox {
+                None => rect,
+                Some(b) => b.union(rect),
+            });
+        }
+        self.explored_count += stats.newly_explored;
+        Ok(stats)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn map(size_px: usize, filter: Filter) -> GlobalMap {
+        GlobalMap::new(MapConfig {
+            meters_per_pixel: 1.0,
+            size_px,
+            origin: None,
+            filter,
+        })
+    }
+
+    /// A 4×4 view whose pixel (r, c) has colour (r, c, tag).
+    fn coded_view(tag: u8) -> Vec<u8> {
+        let mut v = Vec::new();
+        for r in 0..4u8 {
+            for c in 0..4u8 {
+                v.extend_from_slice(&[r, c, tag]);
+            }
+        }
+        v
+    }
+
+    fn canvas_pixel(m: &GlobalMap, row: usize, col: usize) -> ([u8; 3], u8) {
+        let n = m.cfg.size_px;
+        let i = row * n + col;
+        (
+            [m.rgb[3 * i], m.rgb[3 * i + 1], m.rgb[3 * i + 2]],
+            m.explored[i],
+        )
+    }
+
+    /// Two views with a hand-computed footprint, rotation, bounding rectangle and transform.
+    ///
+    /// Canvas 16 px at 1 m/px centred on the first view at (0, 0): x_min = −8, y_max = 8, so
+    /// col = x + 8 and row = 8 − y. View 1: 4 m square, heading 0 → cols 6..=9, rows 6..=9, and
+    /// view pixel (r, c) lands on canvas (6 + r, 6 + c). View 2 at (3, −1), heading 90 (front =
+    /// east): footprint x ∈ [1, 5], y ∈ [−3, 1] → cols 9..=12, rows 7..=10; its front row (r = 0)
+    /// lies on the east edge (col 12) and its left column (c = 0) on the north edge (row 7), so
+    /// view pixel (r, c) lands on canvas (7 + c, 12 − r). R_t = rows 6..=10 × cols 6..=12.
+    #[test]
+    fn two_views_known_rectangle_and_transform() {
+        let mut m = map(16, Filter::Nearest);
+        let v1 = coded_view(1);
+        let v2 = coded_view(2);
+        let s1 = m
+            .paste(
+                &RgbImage::new(4, 4, &v1),
+                ViewPose {
+                    x: 0.0,
+                    y: 0.0,
+                    side_m: 4.0,
+                    heading_deg: 0.0,
+                },
+            )
+            .unwrap();
+        assert_eq!(
+            s1,
+            PasteStats {
+                painted: 16,
+                newly_explored: 16,
+                clipped: 0
+            }
+        );
+        for r in 0..4 {
+            for c in 0..4 {
+                assert_eq!(canvas_pixel(&m, 6 + r, 6 + c), ([r as u8, c as u8, 1], 1));
+            }
+        }
+        assert_eq!(
+            m.region(),
+            Some(PixelRect {
+                row0: 6,
+                col0: 6,
+                rows: 4,
+                cols: 4
+            })
+        );
+
+        let s2 = m
+            .paste(
+                &RgbImage::new(4, 4, &v2),
+                ViewPose {
+                    x: 3.0,
+                    y: -1.0,
+                    side_m: 4.0,
+                    heading_deg: 90.0,
+                },
+            )
+            .unwrap();
+        // Overlap with view 1: col 9, rows 7..=9 → 3 pixels already explored.
+        assert_eq!(
+            s2,
+            PasteStats {
+                painted: 16,
+                newly_explored: 13,
+                clipped: 0
+            }
+        );
+        for r in 0..4 {
+            for c in 0..4 {
+                assert_eq!(
+                    canvas_pixel(&m, 7 + c, 12 - r),
+                    ([r as u8, c as u8, 2], 1),
+                    "view 2 pixel ({r}, {c})"
+                );
+            }
+        }
+        // View 1 pixel (0, 3) at canvas (6, 9) was not covered by view 2.
+        assert_eq!(canvas_pixel(&m, 6, 9), ([0, 3, 1], 1));
+        assert_eq!(
+            m.region(),
+            Some(PixelRect {
+                row0: 6,
+                col0: 6,
+                rows: 5,
+                cols: 7
+            })
+        );
+        assert_eq!(m.explored_pixels(), 29);
+        // world → R_t: u = x + 8 − 6 = x + 2, v = 8 − y − 6 = 2 − y.
+        let t = m.region_from_world().unwrap();
+        assert_eq!(t.to_row_major(), [1.0, 0.0, 2.0, 0.0, -1.0, 2.0]);
+        assert_eq!(m.region_bounds().unwrap(), [-2.0, -3.0, 5.0, 2.0]);
+        // Unexplored corners of R_t are zero-padded.
+        let mut mask = vec![9u8; 35];
+        m.copy_region_mask(&mut mask);
+        assert_eq!(mask.iter().filter(|&&b| b == 1).count(), 29);
+        assert_eq!(mask[4 * 7], 0, "R_t (4, 0) = canvas (10, 6) is unexplored");
+        assert_eq!(canvas_pixel(&m, 10, 6), ([0, 0, 0], 0));
+    }
+
+    #[test]
+    fn reset_clears_the_map_and_moves_the_origin() {
+        let mut m = map(16, Filter::Bilinear);
+        let v = vec![200u8; 4 * 4 * 3];
+        let pose = ViewPose {
+            x: 0.0,
+            y: 0.0,
+            side_m: 4.0,
+            heading_deg: 30.0,
+        };
+        m.paste(&RgbImage::new(4, 4, &v), pose).unwrap();
+        assert!(m.explored_pixels() > 0);
+        m.reset();
+        assert_eq!(m.region(), None);
+        assert!(m.rgb.iter().all(|&b| b == 0) && m.explored.iter().all(|&b| b == 0));
+        m.paste(
+            &RgbImage::new(4, 4, &v),
+            ViewPose {
+                x: 100.0,
+                y: 50.0,
+                ..pose
+            },
+        )
+        .unwrap();
+        let t = m.canvas_from_world().unwrap();
+        assert_eq!(
+            t.apply(100.0, 50.0),
+            (8.0, 8.0),
+            "new episode centred on its first view"
+        );
+    }
+
+    #[test]
+    fn views_beyond_the_extent_are_clipped_and_counted() {
+        let mut m = map(16, Filter::Nearest);
+        let v = vec![1u8; 4 * 4 * 3];
+        let pose = ViewPose {
+            x: 0.0,
+            y: 0.0,
+            side_m: 4.0,
+            heading_deg: 0.0,
+        };
+        m.paste(&RgbImage::new(4, 4, &v), pose).unwrap();
+        // Centred at x = 8: footprint x ∈ [6, 10] → cols 14..=17, two of them outside.
+        let s = m
+            .paste(&RgbImage::new(4, 4, &v), ViewPose { x: 8.0, ..pose })
+            .unwrap();
+        assert_eq!(
+            s,
+            PasteStats {
+                painted: 8,
+                newly_explored: 8,
+                clipped: 8
+            }
+        );
+        assert_eq!(m.region().unwrap().cols, 10, "cols 6..=15");
+    }
+
+    #[test]
+    fn invalid_views_and_poses_are_errors() {
+        let mut m = map(16, Filter::Nearest);
+        let v = vec![0u8; 12];
+        let pose = ViewPose {
+            x: 0.0,
+            y: 0.0,
+            side_m: 4.0,
+            heading_deg: 0.0,
+        };
+        assert!(m
+            .paste(
+                &RgbImage::new(2, 2, &v),
+                ViewPose {
+                    side_m: 0.0,
+                    ..pose
+                }
+            )
+            .is_err());
+        assert!(m
+            .paste(
+                &RgbImage::new(2, 2, &v),
+                ViewPose {
+                    x: f64::NAN,
+                    ..pose
+                }
+            )
+            .is_err());
+        assert!(m.paste(&RgbImage::new(3, 2, &v), pose).is_err());
+    }
+
+    proptest::proptest! {
+        /// Whatever the poses, the kept rectangle equals the bounding box of the explored mask
+        /// and the explored count equals the mask's population.
+        #[test]
+        fn kept_rectangle_is_the_bounding_box_of_the_mask(
+            poses in proptest::collection::vec(
+                (-20.0f64..20.0, -20.0f64..20.0, 2.0f64..12.0, 0.0f64..360.0), 1..6)
+        ) {
+            let mut m = map(48, Filter::Nearest);
+            let v = vec![7u8; 8 * 8 * 3];
+            for (x, y, side, heading) in poses {
+                m.paste(&RgbImage::new(8, 8, &v), ViewPose { x, y, side_m: side, heading_deg: heading }).unwrap();
+            }
+            let n = 48;
+            let (mut r0, mut r1, mut c0, mut c1, mut count) = (n, 0, n, 0, 0u64);
+            for r in 0..n {
+                for c in 0..n {
+                    if m.explored[r * n + c] == 1 {
+                        count += 1;
+                        r0 = r0.min(r); r1 = r1.max(r); c0 = c0.min(c); c1 = c1.max(c);
+                    }
+                }
+            }
+            proptest::prop_assert_eq!(m.explored_pixels(), count);
+            proptest::prop_assert_eq!(m.region(), Some(PixelRect { row0: r0, col0: c0, rows: r1 - r0 + 1, cols: c1 - c0 + 1 }));
+        }
+    }
+}
