@@ -8,7 +8,7 @@
 use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::sync::Mutex;
+use std::sync::{Arc, Mutex};
 
 use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
@@ -84,7 +84,7 @@ pub struct LoadedGraph {
 /// A verified bundle with one session per graph.
 pub struct LoadedBundle {
     pub bundle: Bundle,
-    pub graphs: BTreeMap<String, LoadedGraph>,
+    pub graphs: BTreeMap<String, Arc<LoadedGraph>>,
 }
 
 impl std::fmt::Debug for LoadedBundle {
@@ -389,13 +389,13 @@ impl Bundle {
                 Ok((path, session)) => {
                     graphs.insert(
                         choice.role.clone(),
-                        LoadedGraph {
+                        Arc::new(LoadedGraph {
                             role: choice.role,
                             variant: choice.variant,
                             spec: choice.spec,
                             path,
                             session: Mutex::new(session),
-                        },
+                        }),
                     );
                 }
                 Err(mut p) => problems.append(&mut p),
@@ -469,8 +469,8 @@ impl Bundle {
 }
 
 impl LoadedBundle {
-    pub fn graph(&self, role: &str) -> Result<&LoadedGraph> {
-        self.graphs.get(role).ok_or_else(|| Error::Role {
+    pub fn graph(&self, role: &str) -> Result<Arc<LoadedGraph>> {
+        self.graphs.get(role).cloned().ok_or_else(|| Error::Role {
             bundle: self.bundle.dir.clone(),
             role: role.into(),
             message: format!(

@@ -2,6 +2,7 @@
 //! contextual states with their mask or one sentence embedding.
 
 use std::path::PathBuf;
+use std::sync::Arc;
 
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
@@ -12,16 +13,16 @@ use crate::manifest::ImagePreprocess;
 use crate::tensor::Tensor;
 
 /// Encodes images with a vision-role graph and, when given, the projector.
-pub struct VisionEncoder<'b> {
-    vision: &'b LoadedGraph,
-    projector: Option<&'b LoadedGraph>,
+pub struct VisionEncoder {
+    vision: Arc<LoadedGraph>,
+    projector: Option<Arc<LoadedGraph>>,
     preprocess: ImagePreprocess,
     pixels: Vec<f32>,
 }
 
-impl<'b> VisionEncoder<'b> {
+impl VisionEncoder {
     /// `role` is `vision` or `map_vision`; `projector` adds the projector graph after it.
-    pub fn new(bundle: &'b LoadedBundle, role: &str, projector: bool) -> Result<VisionEncoder<'b>> {
+    pub fn new(bundle: &LoadedBundle, role: &str, projector: bool) -> Result<VisionEncoder> {
         let vision = bundle.graph(role)?;
         let preprocess = vision.spec.preprocess.clone().ok_or_else(|| Error::Role {
             bundle: bundle.bundle.dir.clone(),
@@ -57,7 +58,7 @@ impl<'b> VisionEncoder<'b> {
             self.pixels = v;
         }
         let tokens = take(result?, "tokens")?;
-        match self.projector {
+        match &self.projector {
             None => Ok(tokens),
             Some(p) => take(p.run(&[("features", &tokens)])?, "embeddings"),
         }
@@ -80,15 +81,15 @@ pub struct TextStates {
 }
 
 /// The text encoder with its tokenizer (truncated to the tokenizer's `max_length`).
-pub struct TextEncoder<'b> {
-    graph: &'b LoadedGraph,
+pub struct TextEncoder {
+    graph: Arc<LoadedGraph>,
     tokenizer: Tokenizer,
     path: PathBuf,
     max_length: usize,
 }
 
-impl<'b> TextEncoder<'b> {
-    pub fn new(bundle: &'b LoadedBundle) -> Result<TextEncoder<'b>> {
+impl TextEncoder {
+    pub fn new(bundle: &LoadedBundle) -> Result<TextEncoder> {
         let graph = bundle.graph("text_encoder")?;
         let spec = bundle
             .bundle

@@ -5,6 +5,7 @@
 
 use std::borrow::Cow;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Instant;
 
 use ort::session::SessionInputValue;
@@ -82,8 +83,8 @@ impl ChatMessage {
 }
 
 /// The decoder of a loaded bundle with its tokenizer and generation settings.
-pub struct Generator<'b> {
-    graph: &'b LoadedGraph,
+pub struct Generator {
+    graph: Arc<LoadedGraph>,
     tokenizer: Tokenizer,
     tokenizer_path: PathBuf,
     spec: GenerationSpec,
@@ -102,8 +103,8 @@ fn role_err(bundle: &LoadedBundle, message: String) -> Error {
     }
 }
 
-impl<'b> Generator<'b> {
-    pub fn new(bundle: &'b LoadedBundle) -> Result<Generator<'b>> {
+impl Generator {
+    pub fn new(bundle: &LoadedBundle) -> Result<Generator> {
         let graph = bundle.graph("decoder")?;
         let tok_spec = bundle
             .bundle

@@ -7,6 +7,7 @@
 
 pub mod bundle;
 pub mod contract;
+pub mod dialogue;
 pub mod encoders;
 pub mod error;
 pub mod generate;
