@@ -61,13 +61,20 @@ def log(message: str) -> None:
     print(f"[build_default] {message}", flush=True)
 
 
+# The files whose content decides what this build writes (other builders and checks that live
+# in models/builder/ are left out, so editing them does not rebuild the default bundle).
+BUILD_SOURCES = (
+    "__init__.py", "build_default.py", "sources.py", "manifest.py", "onnx_graph.py", "torch_legacy.py",
+    "efficientnet.py", "graphs_from_onnx.py", "gguf_tokenizer.py", "smollm.py",
+    "parity/__init__.py", "parity/gguf_reference.py", "parity/check_decoder.py", "requirements.txt",
+)
+
+
 def builder_source_hash() -> str:
     digest = hashlib.sha256()
-    for path in sorted(BUILDER_DIR.rglob("*.py")) + [BUILDER_DIR / "requirements.txt"]:
-        if "__pycache__" in path.parts:
-            continue
-        digest.update(path.relative_to(BUILDER_DIR).as_posix().encode())
-        digest.update(path.read_bytes())
+    for name in BUILD_SOURCES:
+        digest.update(name.encode())
+        digest.update((BUILDER_DIR / name).read_bytes())
     return digest.hexdigest()
 
 

@@ -134,42 +134,78 @@ def q4_1_blocks(tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 
 class Q4Linear:
-    """com.microsoft MatMulNBits, block 32, taken losslessly from GGUF Q4_1 blocks.
+    """com.microsoft MatMulNBits (bits 4, block 32) for every Q4_1 linear layer, from the GGUF codes.
 
-    Q4_1 dequantises as d * q + m; MatMulNBits as (q - zero_point) * scale, so with float
-    zero points zero_point = -m / d gives the same weights (blocks with d == 0 are constant m:
-    codes 0, zero_point -1, scale m).
+    Q4_1 dequantises as w = d * q + m per block of 32 along K; MatMulNBits as (q - z) * s with an
+    integer zero point z. ONNX Runtime's fast CPU path needs uint8 zero points, and -m / d is rarely
+    an integer, so the codes q and scales d are kept as they are, z = round(-m / d) clipped to 0..15,
+    and the remainder r = m + z * d (constant over a block) is added back exactly:
+        y[n] = MatMulNBits(x)[n] + sum_b r[n, b] * sum_{k in block b} x[k]
+    (a small [K/32, N] MatMul on the per-block sums of x, shared by the layers that read the same x).
+    ``zero_points="float"`` instead passes z = -m / d as float zero points (exact without the
+    correction, but ONNX Runtime 1.31 has no fast kernel for it: slower than fp32 here).
+    ``accuracy_level=4`` lets the kernel quantise activations to int8 per block: ≈ 20 % faster decoding
+    here, but logits move by up to ~1 (measured), so the default keeps fp32 activations (no attribute).
     """
 
     BLOCK = 32
 
-    def __init__(self, g: GraphBuilder):
+    def __init__(self, g: GraphBuilder, zero_points: str = "uint8", accuracy_level: int | None = None):
+        if zero_points not in ("uint8", "float"):
+            raise DecoderBuildError(f"zero_points {zero_points!r}: expected 'uint8' or 'float'")
         self.g = g
+        self.zero_points = zero_points
+        self.accuracy_level = accuracy_level
+        self._block_sums: dict[str, str] = {}
+
+    @staticmethod
+    def _pack(codes: np.ndarray) -> np.ndarray:
+        return (codes[..., 0::2] | (codes[..., 1::2] << 4)).astype(np.uint8)  # low nibble first along K
+
+    def block_sums(self, x: str, k: int) -> str:
+        if x not in self._block_sums:
+            shaped = self.g.op("Reshape", [x, self.g.const([0, 0, k // self.BLOCK, self.BLOCK])], name=x + "_blocks")
+            self._block_sums[x] = self.g.op("ReduceSum", [shaped, self.g.const([-1])], name=x + "_block_sums", keepdims=0)
+        return self._block_sums[x]
 
     def __call__(self, x: str, name: str, weight: np.ndarray, raw=None) -> str:
         if raw is None:
             return Fp32Linear(self.g)(x, name, weight)
-        codes, d, m = raw
-        rows, blocks, _ = codes.shape
-        scale = d.copy()
-        zero = np.zeros_like(d)
-        nonzero = d != 0
-        zero[nonzero] = -m[nonzero] / d[nonzero]
-        constant = ~nonzero
-        codes = codes.copy()
-        codes[constant] = 0
-        zero[constant] = -1.0
-        scale[constant] = m[constant]
-        packed = (codes[..., 0::2] | (codes[..., 1::2] << 4)).astype(np.uint8)  # low nibble first along K
         n, k = weight.shape
-        if (rows, blocks * self.BLOCK) != (n, k):
+        codes, d, m = raw
+        if codes.shape != (n, k // self.BLOCK, self.BLOCK):
             raise DecoderBuildError(f"{name}: Q4_1 blocks {codes.shape} do not match weight {weight.shape}")
-        return self.g.op(
+        d64, m64 = d.astype(np.float64), m.astype(np.float64)
+        safe_d = np.where(d64 != 0, d64, 1.0)
+        attrs = {"K": k, "N": n, "bits": 4, "block_size": self.BLOCK}
+        if self.accuracy_level is not None:
+            attrs["accuracy_level"] = self.accuracy_level
+        if self.zero_points == "float":
+            zero = np.where(d64 != 0, -m64 / safe_d, -1.0)  # d == 0: codes 0, zero -1, scale m
+            scale = np.where(d64 != 0, d64, m64)
+            codes = np.where((d64 != 0)[..., None], codes, 0).astype(np.uint8)
+            zero_points = zero.astype(np.float32).reshape(-1)
+            remainder = None
+        else:
+            zero = np.where(d64 != 0, np.clip(np.round(-m64 / safe_d), 0, 15), 0).astype(np.uint8)
+            scale = d64
+            remainder = m64 + zero.astype(np.float64) * d64  # exact weight minus MatMulNBits' weight
+            if zero.shape[1] % 2:
+                zero = np.concatenate([zero, np.zeros((n, 1), np.uint8)], axis=1)
+            zero_points = self._pack(zero).reshape(-1)
+        y = self.g.op(
             "MatMulNBits",
-            [x, self.g.weight(name + ".qweight", packed), self.g.weight(name + ".scales", scale.reshape(-1)),
-             self.g.weight(name + ".zero_points", zero.reshape(-1))],
-            name=name, domain="com.microsoft", K=k, N=n, bits=4, block_size=self.BLOCK,
+            [x, self.g.weight(name + ".qweight", self._pack(codes)),
+             self.g.weight(name + ".scales", scale.astype(np.float32).reshape(-1)),
+             self.g.weight(name + ".zero_points", zero_points)],
+            name=name, domain="com.microsoft", **attrs,
         )
+        if remainder is not None:
+            correction = self.g.op("MatMul", [self.block_sums(x, k), self.g.weight(name + ".block_offsets_t",
+                                                                                  remainder.T.astype(np.float32))],
+                                   name=name + "_offset")
+            y = self.g.op("Add", [y, correction], name=name + "_exact")
+        return y
 
 
 # --- graph -----------------------------------------------------------------------------------------
@@ -191,14 +227,15 @@ def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
     return inputs, outputs
 
 
-def build_decoder(reader: gguf.GGUFReader, quantised: bool = False) -> tuple[onnx.ModelProto, LlamaConfig]:
+def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_points: str = "uint8",
+                  q4_accuracy_level: int | None = None) -> tuple[onnx.ModelProto, LlamaConfig]:
     config = read_config(reader)
     weights = dequantised_tensors(reader)
     raw_tensors = {t.name: t for t in reader.tensors}
     if "output.weight" in weights:
         raise DecoderBuildError("GGUF has a separate output.weight; this builder assumes tied embeddings")
     g = GraphBuilder("smollm2_decoder")
-    linear = Q4Linear(g) if quantised else Fp32Linear(g)
+    linear = Q4Linear(g, q4_zero_points, q4_accuracy_level) if quantised else Fp32Linear(g)
     c = config
     f32 = np.float32
 

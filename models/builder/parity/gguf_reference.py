@@ -25,7 +25,12 @@ from builder import smollm  # noqa: E402  (config reading and dequantisation onl
 
 
 class GgufReference:
-    def __init__(self, gguf_path: Path):
+    def __init__(self, gguf_path: Path, rope_layout: str = "interleaved"):
+        """``rope_layout="half"`` applies the half-split rotation to the permuted rows: the trap of
+        REFERENCE §3, kept as a negative control that the parity check must be able to tell apart."""
+        if rope_layout not in ("interleaved", "half"):
+            raise ValueError(f"rope_layout {rope_layout!r}: expected 'interleaved' or 'half'")
+        self.rope_layout = rope_layout
         reader = gguf.GGUFReader(str(gguf_path))
         self.config = smollm.read_config(reader)
         self.w = smollm.dequantised_tensors(reader)
@@ -37,14 +42,24 @@ class GgufReference:
         variance = np.mean(x * x, axis=-1, keepdims=True)
         return (x / np.sqrt(variance + np.float32(self.config.rms_eps))) * weight
 
-    def _rope_interleaved(self, x: np.ndarray, positions: np.ndarray) -> np.ndarray:
-        # x [heads, seq, head_dim]; pair (2i, 2i+1) rotates by position * inv_freq[i].
+    def _rope(self, x: np.ndarray, positions: np.ndarray) -> np.ndarray:
+        # x [heads, seq, head_dim]; pair i rotates by position * inv_freq[i]. In the GGUF's row order
+        # pair i is (2i, 2i+1); the "half" layout pairs (i, i + head_dim/2) instead.
         angles = positions.astype(np.float32)[:, None] * self.inv_freq[None, :]  # [seq, half]
         cos, sin = np.cos(angles), np.sin(angles)
-        even, odd = x[..., 0::2], x[..., 1::2]
+        if self.rope_layout == "interleaved":
+            first, second = x[..., 0::2], x[..., 1::2]
+        else:
+            half = x.shape[-1] // 2
+            first, second = x[..., :half], x[..., half:]
         out = np.empty_like(x)
-        out[..., 0::2] = even * cos - odd * sin
-        out[..., 1::2] = even * sin + odd * cos
+        if self.rope_layout == "interleaved":
+            out[..., 0::2] = first * cos - second * sin
+            out[..., 1::2] = first * sin + second * cos
+        else:
+            half = x.shape[-1] // 2
+            out[..., :half] = first * cos - second * sin
+            out[..., half:] = first * sin + second * cos
         return out
 
     def forward(self, tokens: list[int], cache: list | None, start: int) -> tuple[np.ndarray, list]:
@@ -62,8 +77,8 @@ class GgufReference:
             q = (x @ w[p + "attn_q.weight"].T).reshape(seq, c.heads, c.head_dim).transpose(1, 0, 2)
             k = (x @ w[p + "attn_k.weight"].T).reshape(seq, c.kv_heads, c.head_dim).transpose(1, 0, 2)
             v = (x @ w[p + "attn_v.weight"].T).reshape(seq, c.kv_heads, c.head_dim).transpose(1, 0, 2)
-            q = self._rope_interleaved(q, positions)
-            k = self._rope_interleaved(k, positions)
+            q = self._rope(q, positions)
+            k = self._rope(k, positions)
             k_all = np.concatenate([cache[i][0], k], axis=1)
             v_all = np.concatenate([cache[i][1], v], axis=1)
             new_cache.append((k_all, v_all))
