@@ -42,14 +42,16 @@ TEXT_IO = (
 TEXT_MAX_LENGTH = 128
 
 # The user turn with which the navigator asks its commander a question; the runtime fills the
-# placeholders and wraps the result in the chat template as the user message.
+# placeholders and wraps the result in the chat template as the user message. Picked among a few
+# wordings by what SmolLM2-135M answers (greedy): this one yields a question most often, e.g.
+# "Commander: What's the best way to fly to the white building with a red roof next to the river?"
+# (the model may go on with more turns: keep the first line, drop a leading "Commander:").
 QUESTION_PROMPT = (
-    "You are the navigator of a drone searching for a destination that your commander describes.\n"
-    "Instruction: {instruction}\n"
-    "Dialogue so far:\n{dialogue}\n"
-    "Situation: {situation}\n"
-    "You are unsure where to fly next. Ask the commander one short, specific question "
-    "that would help you find the destination. Reply with the question only."
+    "You are a drone pilot talking to your commander.\n"
+    "Your task: {instruction}\n"
+    "Conversation so far:\n{dialogue}\n"
+    "What you see now: {situation}\n"
+    "You are not sure where to go. Write one short question to the commander about where to fly next."
 )
 
 
