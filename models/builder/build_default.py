@@ -81,7 +81,6 @@ def builder_source_hash() -> str:
 
 
 def tool_versions() -> dict:
-    import gguf  # noqa: F401
     import numpy
     import onnx
     import onnxruntime

@@ -15,7 +15,6 @@ A second graph adds global average pooling and ``_fc`` for verification.
 from __future__ import annotations
 
 import hashlib
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
