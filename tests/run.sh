@@ -14,13 +14,8 @@ echo "== cargo fmt --check / clippy" >&2
 cargo fmt --all -- --check
 cargo clippy --release --workspace --all-targets --quiet -- -D warnings
 
-if [ -d models/builder/parity ]; then
-  echo "== parity of the default bundle against independent references" >&2
-  for check in models/builder/parity/check_*.py; do
-    [ -e "$check" ] || continue
-    "$py" "$check" --bundle models/default --cache "$cache"
-  done
-fi
+echo "== parity of the default bundle against independent references (numpy GGUF forward, fp32 MiniLM)" >&2
+"$py" models/builder/parity/run_all.py --bundle models/default --cache "$cache"
 
 echo "== cargo test (release)" >&2
 cargo test --release --workspace

@@ -207,13 +207,24 @@ impl Manifest {
         Manifest::parse(bundle, &text)
     }
 
-    /// The graph for `role`, after applying `select` and any override of the caller's.
+    /// The graph for `role`, after applying `select` and the caller's overrides. Choosing a variant
+    /// name for one role chooses it for every role that has a variant of that name (a DINOv2 vision
+    /// graph brings its own projector), unless that role is chosen explicitly.
     pub fn graph_for<'a>(
         &'a self,
         role: &str,
         overrides: &'a BTreeMap<String, String>,
     ) -> Option<(Option<&'a str>, &'a GraphSpec)> {
-        let chosen = overrides.get(role).or_else(|| self.select.get(role));
+        let variants = self.variants.get(role);
+        let chosen = overrides
+            .get(role)
+            .or_else(|| self.select.get(role))
+            .or_else(|| {
+                overrides
+                    .values()
+                    .chain(self.select.values())
+                    .find(|name| variants.is_some_and(|v| v.contains_key(*name)))
+            });
         match chosen {
             Some(variant) => self
                 .variants
@@ -222,5 +233,67 @@ impl Manifest {
                 .map(|g| (Some(variant.as_str()), g)),
             None => self.graphs.get(role).map(|g| (None, g)),
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn manifest() -> Manifest {
+        let graph = |file: &str| serde_json::json!({"file": file, "sha256": "0".repeat(64), "inputs": [], "outputs": []});
+        let text = serde_json::json!({
+            "schema_version": 1,
+            "name": "m",
+            "graphs": {"vision": graph("v.onnx"), "projector": graph("p.onnx"), "decoder": graph("d.onnx")},
+            "variants": {
+                "vision": {"dino": graph("v_dino.onnx")},
+                "projector": {"dino": graph("p_dino.onnx")},
+                "decoder": {"q4": graph("d_q4.onnx")}
+            }
+        })
+        .to_string();
+        Manifest::parse(Path::new("b"), &text).unwrap()
+    }
+
+    #[test]
+    fn a_variant_name_selects_that_variant_for_every_role_that_has_it() {
+        let m = manifest();
+        let none = BTreeMap::new();
+        assert_eq!(m.graph_for("projector", &none).unwrap().1.file, "p.onnx");
+        let dino = BTreeMap::from([("vision".to_string(), "dino".to_string())]);
+        assert_eq!(m.graph_for("vision", &dino).unwrap().1.file, "v_dino.onnx");
+        let (variant, spec) = m.graph_for("projector", &dino).unwrap();
+        assert_eq!((variant, spec.file.as_str()), (Some("dino"), "p_dino.onnx"));
+        assert_eq!(m.graph_for("decoder", &dino).unwrap().1.file, "d.onnx");
+        let explicit = BTreeMap::from([
+            ("vision".to_string(), "dino".to_string()),
+            ("decoder".to_string(), "q4".to_string()),
+        ]);
+        assert_eq!(
+            m.graph_for("decoder", &explicit).unwrap().1.file,
+            "d_q4.onnx"
+        );
+        assert_eq!(
+            m.graph_for("projector", &explicit).unwrap().1.file,
+            "p_dino.onnx"
+        );
+    }
+
+    #[test]
+    fn unknown_fields_are_rejected_with_their_path() {
+        let text = r#"{"schema_version": 1, "name": "m", "graphs": {}, "plugin": {}}"#;
+        let e = Manifest::parse(Path::new("b"), text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("unknown field `plugin`"), "{e}");
+        let text = r#"{"schema_version": 1, "name": "m", "graphs": {"vision": {"file": "v", "sha256": "x", "inputs": [], "outputs": [], "threads": 2}}}"#;
+        let e = Manifest::parse(Path::new("b"), text)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("field `graphs.vision.threads`") || e.contains("field `graphs.vision`"),
+            "{e}"
+        );
     }
 }
