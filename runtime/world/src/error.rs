@@ -31,6 +31,8 @@ pub enum WorldError {
         field: String,
         message: String,
     },
+    #[error("move rejected: {action}: {reason}")]
+    MoveRejected { action: String, reason: String },
     #[error("could not generate {what} after {attempts} attempts (world seed {seed})")]
     GenerationFailed {
         what: String,

@@ -2480,14 +2480,7 @@ impl Gen {
             }
         }
         if named {
-            let pool: &[&str] = &[
-                "Central Sports Fields",
-                "Memorial Athletic Fields",
-                "Northside Tennis Center",
-                "Riverside Athletic Park",
-                "Eastside Recreation Ground",
-            ];
-            if let Some(name) = self.fresh_name(pool) {
+            if let Some(name) = self.fresh_name(names::SPORTS_NAMES) {
                 let attrs = Attributes {
                     colour: "green".into(),
                     shape: Shape::Rectangular,

@@ -78,23 +78,24 @@ pub(crate) const RIVER_NAMES: &[&str] = &[
     "Clear River",
 ];
 
+/// Names are stored as they read inside a sentence ("the Grand Hotel").
 pub(crate) const CIVIC_BUILDING_NAMES: &[&str] = &[
     "City Hall",
-    "Central Library",
-    "Grand Hotel",
+    "the Central Library",
+    "the Grand Hotel",
     "Memorial Hospital",
-    "Union Bank Tower",
-    "Museum of Art",
-    "County Courthouse",
-    "Central Post Office",
-    "Convention Center",
-    "Science Center",
-    "Metro Station",
-    "Harbor Office Center",
-    "Opera House",
-    "Plaza Hotel",
-    "Regional Medical Center",
-    "Tech Park Office",
+    "the Union Bank Tower",
+    "the Museum of Art",
+    "the County Courthouse",
+    "the Central Post Office",
+    "the Convention Center",
+    "the Science Center",
+    "the Metro Station",
+    "the Harbor Office Center",
+    "the Opera House",
+    "the Plaza Hotel",
+    "the Regional Medical Center",
+    "the Tech Park Office",
 ];
 
 pub(crate) const CHURCH_NAMES: &[&str] = &[
@@ -118,12 +119,20 @@ pub(crate) const SCHOOL_NAMES: &[&str] = &[
 pub(crate) const STADIUM_NAMES: &[&str] = &["City Stadium", "Memorial Stadium", "Riverside Arena"];
 
 pub(crate) const INDUSTRIAL_NAMES: &[&str] = &[
-    "Acme Warehouse",
-    "Northside Depot",
-    "Central Freight Terminal",
-    "Metro Logistics Center",
-    "Harbor Storage Yard",
+    "the Acme Warehouse",
+    "the Northside Depot",
+    "the Central Freight Terminal",
+    "the Metro Logistics Center",
+    "the Harbor Storage Yard",
     "Union Mills",
+];
+
+pub(crate) const SPORTS_NAMES: &[&str] = &[
+    "the Central Sports Fields",
+    "the Memorial Athletic Fields",
+    "the Northside Tennis Center",
+    "Riverside Athletic Park",
+    "the Eastside Recreation Ground",
 ];
 
 pub(crate) fn ordinal(n: usize) -> String {

@@ -166,6 +166,17 @@ impl World {
         })
     }
 
+    /// CityNav's landmark map for an episode: its landmarks, target and
+    /// surroundings over the episode's map region (or a region around the
+    /// start and goal when the episode has no CityNav task).
+    pub fn landmark_map(
+        &self,
+        episode: &crate::episode::Episode,
+        config: crate::landmap::LandmarkMapConfig,
+    ) -> crate::landmap::LandmarkMap {
+        crate::landmap::LandmarkMap::for_episode(&self.layout, episode, config)
+    }
+
     /// The whole orthophoto scaled by `scale` (0 < scale ≤ 1, area-averaged);
     /// with `overlay`, landmark outlines are drawn on top.
     pub fn overview(&self, scale: f64, overlay: bool) -> Result<RgbFrame, WorldError> {

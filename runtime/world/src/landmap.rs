@@ -1,0 +1,434 @@
+//! CityNav's landmark map ("map-in-pixel"): a top-down raster of a map region
+//! with channels for the current view area, the explored area, the landmark
+//! polygons named in the instruction, the target and the surroundings, plus
+//! an RGB rendering with the agent's pose and heading arrow.
+//!
+//! Coordinates follow CityNav's `Map.to_row_col`: with origin (x_min, y_max)
+//! and `ppm` pixels per metre, `row = round((y_max − y)·ppm)` and
+//! `col = round((x − x_min)·ppm)` (Python rounding, ties to even). Polygons
+//! are filled on those integer vertices, boundary included (like OpenCV's
+//! `fillPoly`). The defaults are CityNav's: 240 × 240 px over 410 m.
+
+use serde::{Deserialize, Serialize};
+
+use crate::frame::RgbFrame;
+use crate::geom::{self, Point, Quad};
+use crate::pose::round_half_even;
+use crate::world::{sample_rgb, World};
+
+/// Map size and extent.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct LandmarkMapConfig {
+    /// Side in pixels (the map is square).
+    pub size_px: u32,
+    /// Side in metres.
+    pub extent_m: f64,
+    /// When the target channel shows the target.
+    pub target_visibility: TargetVisibility,
+}
+
+impl Default for LandmarkMapConfig {
+    fn default() -> Self {
+        LandmarkMapConfig {
+            size_px: 240,
+            extent_m: 410.0,
+            target_visibility: TargetVisibility::WhenObserved,
+        }
+    }
+}
+
+impl LandmarkMapConfig {
+    pub fn pixels_per_metre(&self) -> f64 {
+        self.size_px as f64 / self.extent_m
+    }
+}
+
+/// CityNav fills its target and surroundings channels from detections in the
+/// views the agent has seen; `WhenObserved` reproduces that with ground
+/// truth (a pixel appears once a view has covered it). `Always` draws them
+/// from the start (the synthetic training cases of the map-grounded VLM paper).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TargetVisibility {
+    WhenObserved,
+    Always,
+}
+
+/// The map's north-west corner in world metres.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MapRegion {
+    pub x_min: f64,
+    pub y_max: f64,
+}
+
+/// Colours of the RGB rendering.
+pub mod palette {
+    pub const BACKGROUND: [u8; 3] = [0, 0, 0];
+    pub const EXPLORED: [u8; 3] = [64, 64, 64];
+    pub const CURRENT_VIEW: [u8; 3] = [128, 128, 128];
+    pub const LANDMARK: [u8; 3] = [220, 32, 32];
+    pub const SURROUNDINGS: [u8; 3] = [48, 110, 240];
+    pub const TARGET: [u8; 3] = [255, 214, 0];
+    pub const AGENT: [u8; 3] = [40, 230, 80];
+    pub const ARROW: [u8; 3] = [255, 255, 255];
+}
+
+/// Channel order of [`LandmarkMap::channels`], CityNav's `LandmarkNavMap.to_array`.
+pub const CHANNEL_NAMES: [&str; 5] = [
+    "current_view",
+    "explored",
+    "landmarks",
+    "target",
+    "surroundings",
+];
+
+/// A landmark map for one episode; call [`LandmarkMap::mark_view`] after every step.
+#[derive(Clone, Debug)]
+pub struct LandmarkMap {
+    pub config: LandmarkMapConfig,
+    pub region: MapRegion,
+    current_view: Vec<u8>,
+    explored: Vec<u8>,
+    landmarks: Vec<u8>,
+    target_full: Vec<u8>,
+    target: Vec<u8>,
+    surroundings_full: Vec<u8>,
+    surroundings: Vec<u8>,
+}
+
+impl LandmarkMap {
+    pub fn new(
+        config: LandmarkMapConfig,
+        region: MapRegion,
+        landmark_polygons: &[Vec<Point>],
+        target_polygon: Option<&[Point]>,
+        surrounding_polygons: &[Vec<Point>],
+    ) -> Self {
+        let n = (config.size_px * config.size_px) as usize;
+        let mut m = LandmarkMap {
+            config,
+            region,
+            current_view: vec![0; n],
+            explored: vec![0; n],
+            landmarks: vec![0; n],
+            target_full: vec![0; n],
+            target: vec![0; n],
+            surroundings_full: vec![0; n],
+            surroundings: vec![0; n],
+        };
+        for p in landmark_polygons {
+            let px = m.polygon_pixels(p);
+            fill_int_polygon(&mut m.landmarks, config.size_px, &px);
+        }
+        if let Some(t) = target_polygon {
+            let px = m.polygon_pixels(t);
+            fill_int_polygon(&mut m.target_full, config.size_px, &px);
+        }
+        for p in surrounding_polygons {
+            let px = m.polygon_pixels(p);
+            fill_int_polygon(&mut m.surroundings_full, config.size_px, &px);
+        }
+        if config.target_visibility == TargetVisibility::Always {
+            m.target = m.target_full.clone();
+            m.surroundings = m.surroundings_full.clone();
+        }
+        m
+    }
+
+    /// The map of an episode in a procedural world: the instruction's
+    /// landmarks, the target footprint and the surroundings objects.
+    pub fn for_episode(
+        layout: &crate::layout::CityLayout,
+        episode: &crate::episode::Episode,
+        config: LandmarkMapConfig,
+    ) -> Self {
+        let region = match &episode.citynav {
+            Some(c) if (config.extent_m - 410.0).abs() < 1e-9 => c.map_region,
+            _ => {
+                let start = episode
+                    .citynav
+                    .as_ref()
+                    .map(|c| c.start.xy())
+                    .or(episode.avdn.as_ref().map(|a| a.start.centre()))
+                    .unwrap_or_else(|| episode.goal_xy());
+                region_around(
+                    start,
+                    episode.goal_xy(),
+                    config.extent_m,
+                    layout.config.width_m,
+                    layout.config.height_m,
+                )
+            }
+        };
+        let landmarks: Vec<Vec<Point>> = episode
+            .landmark_ids
+            .iter()
+            .filter_map(|&id| layout.landmark(id).map(|l| l.polygon.clone()))
+            .collect();
+        let surroundings: Vec<Vec<Point>> = episode
+            .surroundings_ids
+            .iter()
+            .filter_map(|&id| layout.object(id).map(|o| o.polygon.clone()))
+            .collect();
+        let target =
+            (!episode.target.polygon.is_empty()).then_some(episode.target.polygon.as_slice());
+        LandmarkMap::new(config, region, &landmarks, target, &surroundings)
+    }
+
+    /// CityNav's `to_row_col`.
+    pub fn to_row_col(&self, p: Point) -> (i64, i64) {
+        let ppm = self.config.pixels_per_metre();
+        (
+            round_half_even((self.region.y_max - p[1]) * ppm) as i64,
+            round_half_even((p[0] - self.region.x_min) * ppm) as i64,
+        )
+    }
+
+    /// World position of a pixel (CityNav's `to_world_xy`).
+    pub fn to_world(&self, row: f64, col: f64) -> Point {
+        let ppm = self.config.pixels_per_metre();
+        [self.region.x_min + col / ppm, self.region.y_max - row / ppm]
+    }
+
+    fn polygon_pixels(&self, poly: &[Point]) -> Vec<(i64, i64)> {
+        poly.iter()
+            .map(|&p| {
+                let (r, c) = self.to_row_col(p);
+                (c, r)
+            })
+            .collect()
+    }
+
+    /// Marks the current view area (replacing the previous one), adds it to
+    /// the explored area and reveals target and surroundings inside it.
+    pub fn mark_view(&mut self, corners: &Quad) {
+        let n = self.current_view.len();
+        self.current_view = vec![0; n];
+        let px = self.polygon_pixels(corners);
+        fill_int_polygon(&mut self.current_view, self.config.size_px, &px);
+        for i in 0..n {
+            if self.current_view[i] != 0 {
+                self.explored[i] = 1;
+                self.target[i] |= self.target_full[i];
+                self.surroundings[i] |= self.surroundings_full[i];
+            }
+        }
+    }
+
+    /// The five channels (0/1 bytes, row-major), in [`CHANNEL_NAMES`] order.
+    pub fn channels(&self) -> [&[u8]; 5] {
+        [
+            &self.current_view,
+            &self.explored,
+            &self.landmarks,
+            &self.target,
+            &self.surroundings,
+        ]
+    }
+
+    /// The channels as a `[5, size, size]` f32 tensor (CityNav's `to_array`).
+    pub fn to_array(&self) -> Vec<f32> {
+        self.channels()
+            .iter()
+            .flat_map(|c| c.iter().map(|&v| v as f32))
+            .collect()
+    }
+
+    /// RGB rendering: explored area, current view, landmarks, surroundings,
+    /// target, then the agent as a dot with a heading arrow (compass degrees).
+    /// With `world`, the orthophoto (darkened) is the background instead of black.
+    pub fn render_rgb(&self, agent: Point, heading_deg: f64, world: Option<&World>) -> RgbFrame {
+        let s = self.config.size_px;
+        let mut img = RgbFrame::filled(s, s, palette::BACKGROUND);
+        if let Some(w) = world {
+            for r in 0..s {
+                for c in 0..s {
+                    let p = self.to_world(r as f64, c as f64);
+                    let q = w.world_to_raster(p);
+                    let v = sample_rgb(&w.ortho, q[0], q[1]);
+                    img.put(
+                        c,
+                        r,
+                        [
+                            (v[0] * 0.45) as u8,
+                            (v[1] * 0.45) as u8,
+                            (v[2] * 0.45) as u8,
+                        ],
+                    );
+                }
+            }
+        }
+        let blend = |a: [u8; 3], b: [u8; 3], t: f32| -> [u8; 3] {
+            [
+                (a[0] as f32 * (1.0 - t) + b[0] as f32 * t) as u8,
+                (a[1] as f32 * (1.0 - t) + b[1] as f32 * t) as u8,
+                (a[2] as f32 * (1.0 - t) + b[2] as f32 * t) as u8,
+            ]
+        };
+        let alpha = if world.is_some() { 0.55 } else { 1.0 };
+        for r in 0..s {
+            for c in 0..s {
+                let i = (r * s + c) as usize;
+                let mut px = img.get(c, r);
+                if self.explored[i] != 0 {
+                    px = blend(px, palette::EXPLORED, alpha * 0.8);
+                }
+                if self.current_view[i] != 0 {
+                    px = blend(px, palette::CURRENT_VIEW, alpha * 0.8);
+                }
+                if self.landmarks[i] != 0 {
+                    px = blend(px, palette::LANDMARK, alpha.max(0.7));
+                }
+                if self.surroundings[i] != 0 {
+                    px = palette::SURROUNDINGS;
+                }
+                if self.target[i] != 0 {
+                    px = palette::TARGET;
+                }
+                img.put(c, r, px);
+            }
+        }
+        // Agent: a dot and an arrow whose length scales with the map size.
+        let (ar, ac) = self.to_row_col(agent);
+        let radius = (s as f64 / 80.0).max(1.5);
+        let len = (s as f64 / 14.0).max(5.0);
+        let h = heading_deg.to_radians();
+        let (dc, dr) = (h.sin(), -h.cos());
+        let tip = [ac as f64 + dc * len, ar as f64 + dr * len];
+        let base = [ac as f64, ar as f64];
+        crate::world::draw_line_px(&mut img, base, tip, palette::ARROW);
+        let wing = len * 0.4;
+        for side in [-1.0f64, 1.0] {
+            let a = h + std::f64::consts::PI + side * 0.5;
+            let end = [tip[0] + a.sin() * wing, tip[1] - a.cos() * wing];
+            crate::world::draw_line_px(&mut img, tip, end, palette::ARROW);
+        }
+        let r0 = radius.ceil() as i64;
+        for dr in -r0..=r0 {
+            for dc in -r0..=r0 {
+                if ((dr * dr + dc * dc) as f64) <= radius * radius {
+                    let (rr, cc) = (ar + dr, ac + dc);
+                    if rr >= 0 && cc >= 0 && (rr as u32) < s && (cc as u32) < s {
+                        img.put(cc as u32, rr as u32, palette::AGENT);
+                    }
+                }
+            }
+        }
+        img
+    }
+}
+
+/// Fills a polygon given by integer (col, row) vertices into a square 0/1
+/// mask, including its boundary.
+pub(crate) fn fill_int_polygon(mask: &mut [u8], size: u32, verts: &[(i64, i64)]) {
+    let n = verts.len();
+    if n == 0 {
+        return;
+    }
+    let s = size as i64;
+    let mut set = |c: i64, r: i64| {
+        if c >= 0 && r >= 0 && c < s && r < s {
+            mask[(r * s + c) as usize] = 1;
+        }
+    };
+    let rmin = verts.iter().map(|v| v.1).min().unwrap_or(0).max(0);
+    let rmax = verts.iter().map(|v| v.1).max().unwrap_or(-1).min(s - 1);
+    let mut xs: Vec<f64> = Vec::new();
+    for r in rmin..=rmax {
+        xs.clear();
+        let y = r as f64;
+        for k in 0..n {
+            let (a, b) = (verts[k], verts[(k + 1) % n]);
+            let (ay, by) = (a.1 as f64, b.1 as f64);
+            if (ay <= y) != (by <= y) {
+                xs.push(a.0 as f64 + (y - ay) * (b.0 - a.0) as f64 / (by - ay));
+            }
+        }
+        xs.sort_by(|a, b| a.total_cmp(b));
+        for pair in xs.chunks(2) {
+            if pair.len() == 2 {
+                let (c0, c1) = (pair[0].ceil() as i64, pair[1].floor() as i64);
+                for c in c0.max(0)..=c1.min(s - 1) {
+                    set(c, r);
+                }
+            }
+        }
+    }
+    // Boundary, so that thin or tiny polygons always show.
+    for k in 0..n {
+        let (a, b) = (verts[k], verts[(k + 1) % n]);
+        let steps = (a.0 - b.0).abs().max((a.1 - b.1).abs()).max(1);
+        for t in 0..=steps {
+            let c = a.0 as f64 + (b.0 - a.0) as f64 * t as f64 / steps as f64;
+            let r = a.1 as f64 + (b.1 - a.1) as f64 * t as f64 / steps as f64;
+            set(c.round() as i64, r.round() as i64);
+        }
+    }
+}
+
+/// A map region of `extent` metres containing `a` and `b`, centred on their
+/// midpoint and shifted to stay inside the world.
+pub fn region_around(a: Point, b: Point, extent: f64, world_w: f64, world_h: f64) -> MapRegion {
+    let mid = geom::scale(geom::add(a, b), 0.5);
+    let x_min = (mid[0] - extent / 2.0).clamp(0.0, (world_w - extent).max(0.0));
+    let y_max = (mid[1] + extent / 2.0).clamp(extent.min(world_h), world_h);
+    MapRegion { x_min, y_max }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn row_col_follows_citynav() {
+        let m = LandmarkMap::new(
+            LandmarkMapConfig::default(),
+            MapRegion {
+                x_min: 100.0,
+                y_max: 500.0,
+            },
+            &[],
+            None,
+            &[],
+        );
+        let ppm: f64 = 240.0 / 410.0;
+        assert_eq!(m.to_row_col([100.0, 500.0]), (0, 0));
+        assert_eq!(
+            m.to_row_col([200.0, 300.0]),
+            ((200.0 * ppm).round() as i64, (100.0 * ppm).round() as i64)
+        );
+    }
+
+    #[test]
+    fn view_marks_explored_and_reveals_target() {
+        let cfg = LandmarkMapConfig {
+            size_px: 100,
+            extent_m: 100.0,
+            target_visibility: TargetVisibility::WhenObserved,
+        };
+        let target = vec![[40.0, 40.0], [44.0, 40.0], [44.0, 44.0], [40.0, 44.0]];
+        let mut m = LandmarkMap::new(
+            cfg,
+            MapRegion {
+                x_min: 0.0,
+                y_max: 100.0,
+            },
+            &[],
+            Some(&target),
+            &[],
+        );
+        assert!(
+            m.channels()[3].iter().all(|&v| v == 0),
+            "target hidden before it is seen"
+        );
+        m.mark_view(&geom::view_corners([20.0, 80.0], 10.0, 0.0));
+        assert!(m.channels()[3].iter().all(|&v| v == 0));
+        let explored_before = m.channels()[1].iter().filter(|&&v| v == 1).count();
+        m.mark_view(&geom::view_corners([42.0, 42.0], 20.0, 0.0));
+        assert!(m.channels()[3].contains(&1), "target revealed once in view");
+        let explored_after = m.channels()[1].iter().filter(|&&v| v == 1).count();
+        assert!(explored_after > explored_before);
+        // The 20 m view at 1 px/m covers 21 × 21 pixels including its boundary.
+        assert_eq!(m.channels()[0].iter().filter(|&&v| v == 1).count(), 21 * 21);
+    }
+}
