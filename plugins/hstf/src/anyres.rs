@@ -5,7 +5,7 @@
 //! Sizes are computed with exact integer arithmetic where the reference code uses floats, so that
 //! borderline cases (e.g. `ceil(224.00000000000003)`) cannot change a size by one pixel.
 
-use crate::raster::{Filter, RgbRect};
+use crate::raster::{Filter, RgbRect, Tap};
 
 /// A tile grid: `rows × cols` tiles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -104,7 +104,8 @@ impl Fit {
     }
 
     /// Renders the window `[row0, row0 + rows) × [col0, col0 + cols)` of the target image into
-    /// `out` (`rows × cols × 3`), sampling `src` at each target pixel centre.
+    /// `out` (`rows × cols × 3`), sampling `src` at each target pixel centre. The sampling taps of
+    /// each column are computed once per window, not once per pixel.
     #[allow(clippy::too_many_arguments)]
     pub fn render_window(
         &self,
@@ -117,6 +118,14 @@ impl Fit {
         out: &mut [u8],
     ) {
         let (su, sv) = (self.scale_u(), self.scale_v());
+        let col_taps: Vec<Option<Tap>> = (col0..col0 + cols)
+            .map(|tc| {
+                (tc >= self.off_u && tc < self.off_u + self.new_w).then(|| {
+                    let u = ((tc - self.off_u) as f64 + 0.5) / su;
+                    Tap::new(u, src.cols, filter)
+                })
+            })
+            .collect();
         for r in 0..rows {
             let tr = row0 + r;
             let line = &mut out[3 * r * cols..3 * (r + 1) * cols];
@@ -124,18 +133,8 @@ impl Fit {
                 line.fill(0);
                 continue;
             }
-            let v = (tr - self.off_v) as f64 + 0.5;
-            let v = v / sv;
-            for c in 0..cols {
-                let tc = col0 + c;
-                let px = &mut line[3 * c..3 * c + 3];
-                if tc < self.off_u || tc >= self.off_u + self.new_w {
-                    px.fill(0);
-                    continue;
-                }
-                let u = ((tc - self.off_u) as f64 + 0.5) / su;
-                px.copy_from_slice(&src.sample(u, v, filter));
-            }
+            let v = ((tr - self.off_v) as f64 + 0.5) / sv;
+            src.sample_row(Tap::new(v, src.rows, filter), &col_taps, line);
         }
     }
 }
@@ -192,6 +191,36 @@ mod tests {
         // Exact fits need no float luck: 4×2 into 448×224 is 448×224, not 448×225.
         let f = Fit::resize_and_pad(4, 2, 448, 224);
         assert_eq!((f.new_w, f.new_h), (448, 224));
+    }
+
+    proptest::proptest! {
+        /// The row-wise renderer gives exactly what sampling every target pixel centre would.
+        #[test]
+        fn window_rendering_equals_per_pixel_sampling(
+            w in 1usize..9, h in 1usize..9, tw in 1usize..12, th in 1usize..12,
+            seed in 0u32..1000, bilinear in proptest::bool::ANY, stretch in proptest::bool::ANY,
+        ) {
+            let data: Vec<u8> = (0..(w + 2) * (h + 1) * 3).map(|i| ((i as u32 * 37 + seed) % 256) as u8).collect();
+            let src = RgbRect { data: &data, stride: w + 2, row0: 1, col0: 2, rows: h, cols: w };
+            let filter = if bilinear { Filter::Bilinear } else { Filter::Nearest };
+            let fit = if stretch { Fit::stretch(w, h, tw, th) } else { Fit::resize_and_pad(w, h, tw, th) };
+            let mut out = vec![7u8; tw * th * 3];
+            fit.render_window(&src, filter, 0, 0, th, tw, &mut out);
+            for r in 0..th {
+                for c in 0..tw {
+                    let inside = c >= fit.off_u && c < fit.off_u + fit.new_w && r >= fit.off_v && r < fit.off_v + fit.new_h;
+                    let expected = if inside {
+                        let u = ((c - fit.off_u) as f64 + 0.5) / fit.scale_u();
+                        let v = ((r - fit.off_v) as f64 + 0.5) / fit.scale_v();
+                        src.sample(u, v, filter)
+                    } else {
+                        [0, 0, 0]
+                    };
+                    let i = 3 * (r * tw + c);
+                    proptest::prop_assert_eq!(&out[i..i + 3], &expected[..]);
+                }
+            }
+        }
     }
 
     #[test]

@@ -34,14 +34,76 @@ impl<'a> RgbImage<'a> {
 
     /// Sample at continuous pixel coordinates `(u, v)` (pixel `(r, c)` covers `[c, c+1) × [r, r+1)`).
     pub fn nearest(&self, u: f64, v: f64) -> [u8; 3] {
-        let c = (u.max(0.0) as usize).min(self.width - 1);
-        let r = (v.max(0.0) as usize).min(self.height - 1);
-        self.px(r, c)
+        self.sample(u, v, Filter::Nearest)
     }
 
     pub fn bilinear(&self, u: f64, v: f64) -> [u8; 3] {
-        bilinear(u, v, self.width, self.height, |r, c| self.px(r, c))
+        self.sample(u, v, Filter::Bilinear)
     }
+
+    pub fn sample(&self, u: f64, v: f64, filter: Filter) -> [u8; 3] {
+        let (x, y) = (
+            Tap::new(u, self.width, filter),
+            Tap::new(v, self.height, filter),
+        );
+        blend(
+            self.px(y.i0, x.i0),
+            self.px(y.i0, x.i1),
+            self.px(y.i1, x.i0),
+            self.px(y.i1, x.i1),
+            x.w,
+            y.w,
+        )
+    }
+}
+
+/// Where a sample at one continuous coordinate reads along one axis of `n` pixels: pixels `i0`
+/// and `i1` (edges clamped) mixed with weight `w` on `i1`. Nearest is the case `i0 = i1`, `w = 0`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Tap {
+    pub i0: usize,
+    pub i1: usize,
+    pub w: f64,
+}
+
+impl Tap {
+    pub fn new(coord: f64, n: usize, filter: Filter) -> Tap {
+        let clamp = |p: f64| (p.max(0.0) as usize).min(n - 1);
+        match filter {
+            Filter::Nearest => {
+                let i = clamp(coord);
+                Tap {
+                    i0: i,
+                    i1: i,
+                    w: 0.0,
+                }
+            }
+            Filter::Bilinear => {
+                // Pixel centres sit at half-integers: shift so that integer positions are centres.
+                let x = coord - 0.5;
+                let x0 = x.floor();
+                Tap {
+                    i0: clamp(x0),
+                    i1: clamp(x0 + 1.0),
+                    w: x - x0,
+                }
+            }
+        }
+    }
+}
+
+/// Bilinear mix of the four neighbours (top-left, top-right, bottom-left, bottom-right), rounded
+/// to nearest.
+#[inline]
+pub fn blend(a: [u8; 3], b: [u8; 3], c: [u8; 3], d: [u8; 3], fx: f64, fy: f64) -> [u8; 3] {
+    let mut out = [0u8; 3];
+    for k in 0..3 {
+        let top = a[k] as f64 * (1.0 - fx) + b[k] as f64 * fx;
+        let bottom = c[k] as f64 * (1.0 - fx) + d[k] as f64 * fx;
+        let value = top * (1.0 - fy) + bottom * fy;
+        out[k] = (value + 0.5).clamp(0.0, 255.0) as u8;
+    }
+    out
 }
 
 /// A rectangle inside a larger RGB8 buffer of `stride` pixels per row. Sampling outside the
@@ -57,19 +119,47 @@ pub struct RgbRect<'a> {
 }
 
 impl RgbRect<'_> {
+    #[inline]
     fn px(&self, row: usize, col: usize) -> [u8; 3] {
         let i = 3 * ((self.row0 + row) * self.stride + self.col0 + col);
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
 
+    /// Sample at continuous coordinates relative to the rectangle.
     pub fn sample(&self, u: f64, v: f64, filter: Filter) -> [u8; 3] {
-        match filter {
-            Filter::Nearest => {
-                let c = (u.max(0.0) as usize).min(self.cols - 1);
-                let r = (v.max(0.0) as usize).min(self.rows - 1);
-                self.px(r, c)
+        let (x, y) = (
+            Tap::new(u, self.cols, filter),
+            Tap::new(v, self.rows, filter),
+        );
+        blend(
+            self.px(y.i0, x.i0),
+            self.px(y.i0, x.i1),
+            self.px(y.i1, x.i0),
+            self.px(y.i1, x.i1),
+            x.w,
+            y.w,
+        )
+    }
+
+    /// One output row: `out[c] = sample(u_c, v)` for precomputed column taps (`None` = zero).
+    pub fn sample_row(&self, row: Tap, cols: &[Option<Tap>], out: &mut [u8]) {
+        let base0 = 3 * ((self.row0 + row.i0) * self.stride + self.col0);
+        let base1 = 3 * ((self.row0 + row.i1) * self.stride + self.col0);
+        let line0 = &self.data[base0..base0 + 3 * self.cols];
+        let line1 = &self.data[base1..base1 + 3 * self.cols];
+        let at = |line: &[u8], i: usize| [line[3 * i], line[3 * i + 1], line[3 * i + 2]];
+        for (dst, tap) in out.chunks_exact_mut(3).zip(cols) {
+            match tap {
+                None => dst.fill(0),
+                Some(x) => dst.copy_from_slice(&blend(
+                    at(line0, x.i0),
+                    at(line0, x.i1),
+                    at(line1, x.i0),
+                    at(line1, x.i1),
+                    x.w,
+                    row.w,
+                )),
             }
-            Filter::Bilinear => bilinear(u, v, self.cols, self.rows, |r, c| self.px(r, c)),
         }
     }
 
@@ -84,34 +174,6 @@ impl RgbRect<'_> {
             dst.copy_from_slice(&self.data[a..a + 3 * self.cols]);
         }
     }
-}
-
-fn bilinear(
-    u: f64,
-    v: f64,
-    width: usize,
-    height: usize,
-    px: impl Fn(usize, usize) -> [u8; 3],
-) -> [u8; 3] {
-    // Pixel centres sit at half-integers: shift so that integer positions are centres.
-    let x = u - 0.5;
-    let y = v - 0.5;
-    let x0 = x.floor();
-    let y0 = y.floor();
-    let fx = x - x0;
-    let fy = y - y0;
-    let clamp = |p: f64, n: usize| (p.max(0.0) as usize).min(n - 1);
-    let (c0, c1) = (clamp(x0, width), clamp(x0 + 1.0, width));
-    let (r0, r1) = (clamp(y0, height), clamp(y0 + 1.0, height));
-    let (a, b, c, d) = (px(r0, c0), px(r0, c1), px(r1, c0), px(r1, c1));
-    let mut out = [0u8; 3];
-    for k in 0..3 {
-        let top = a[k] as f64 * (1.0 - fx) + b[k] as f64 * fx;
-        let bottom = c[k] as f64 * (1.0 - fx) + d[k] as f64 * fx;
-        let value = top * (1.0 - fy) + bottom * fy;
-        out[k] = (value + 0.5).clamp(0.0, 255.0) as u8;
-    }
-    out
 }
 
 #[cfg(test)]

@@ -1,9 +1,10 @@
 //! The math of STA's inputs: adaptive average pooling of a feature grid, the cell discs around a
 //! projected waypoint, and the gathering of those cells from the map's feature grid.
 
-/// Integer cell offsets `(d_row, d_col)` whose Euclidean length is at most `radius`, in row-major
-/// order. Slot `k` of a crop always holds the same offset, so a learned attention sees a fixed
-/// layout; for radius 1, 2, 3 there are 5, 13 and 29 offsets (Gauss's circle problem).
+/// Integer cell offsets `(d_row, d_col)` whose Euclidean length is at most `radius`, ordered by
+/// distance, then row, then column. Slot `k` of a crop always holds the same offset, so a learned
+/// attention sees a fixed layout, and the offsets of any smaller radius are a prefix: for radius
+/// 1, 2, 3 the first 5, 13 and 29 slots (Gauss's circle problem).
 pub fn disc_offsets(radius: f64) -> Vec<(i64, i64)> {
     let reach = radius.floor() as i64;
     let r2 = radius * radius;
@@ -15,7 +16,16 @@ pub fn disc_offsets(radius: f64) -> Vec<(i64, i64)> {
             }
         }
     }
+    out.sort_by_key(|&(dr, dc)| (dr * dr + dc * dc, dr, dc));
     out
+}
+
+/// How many of the (distance-ordered) `offsets` lie within `radius`.
+pub fn prefix_within(offsets: &[(i64, i64)], radius: f64) -> usize {
+    offsets
+        .iter()
+        .take_while(|&&(dr, dc)| ((dr * dr + dc * dc) as f64) <= radius * radius)
+        .count()
 }
 
 /// PyTorch's `AdaptiveAvgPool2d` on an `h × w × d` grid (row-major, channels last) to
@@ -157,11 +167,19 @@ mod tests {
     }
 
     #[test]
-    fn offsets_are_row_major() {
+    fn offsets_are_ordered_by_distance_and_nest() {
         assert_eq!(
             disc_offsets(1.0),
-            vec![(-1, 0), (0, -1), (0, 0), (0, 1), (1, 0)]
+            vec![(0, 0), (-1, 0), (0, -1), (0, 1), (1, 0)]
         );
+        let three = disc_offsets(3.0);
+        assert_eq!(&three[..13], &disc_offsets(2.0)[..]);
+        assert_eq!(&three[..5], &disc_offsets(1.0)[..]);
+        assert_eq!(
+            [1.0, 2.0, 3.0].map(|r| prefix_within(&three, r)),
+            [5, 13, 29]
+        );
+        assert_eq!(prefix_within(&three, 0.5), 1);
     }
 
     #[test]
@@ -194,10 +212,10 @@ mod tests {
         let (mut t, mut m, mut c) = (vec![9.0; 6], vec![9.0; 6], vec![9; 12]);
         let valid = gather_crop(&map, (0, 0), &offsets, &mut t, &mut m, &mut c);
         assert_eq!(valid, 3);
-        // Offsets (-1,0), (0,-1), (0,0), (0,1), (1,0) + one padding slot.
-        assert_eq!(m, vec![0.0, 0.0, 1.0, 1.0, 1.0, 0.0]);
+        // Offsets (0,0), (-1,0), (0,-1), (0,1), (1,0) + one padding slot.
+        assert_eq!(m, vec![1.0, 0.0, 0.0, 1.0, 1.0, 0.0]);
         assert_eq!(t, vec![0.0, 0.0, 0.0, 1.0, 10.0, 0.0]);
-        assert_eq!(c, vec![-1, -1, -1, -1, 0, 0, 0, 1, 1, 0, -1, -1]);
+        assert_eq!(c, vec![0, 0, -1, -1, -1, -1, 0, 1, 1, 0, -1, -1]);
     }
 
     #[test]

@@ -4,10 +4,13 @@
 //! It keeps, per episode, each past step's view features average-pooled to N_τ tokens
 //! (v^τ = flatten(avgpool2d(v))) and its waypoint. Given the feature grid of the current global map
 //! (v^g_t, from the AnyRes tiles of hstf's R_t) and hstf's world → grid transform, it projects each
-//! past waypoint onto the grid (p̂) and gathers, for each radius d_j (default 1, 2, 3 cells), the
-//! cells within that Euclidean distance of p̂, padded to a fixed size with a mask; plus the
-//! temporal indices for the temporal embedding ε. The outputs are exactly the inputs of the STA
-//! cross-attention graph: query = step tokens, keys/values = crop tokens.
+//! past waypoint onto the grid (p̂) and gathers the cells within Euclidean distance d_j of p̂ for
+//! each radius (default 1, 2, 3 cells), padded to a fixed size with a mask; plus the temporal
+//! indices for the temporal embedding ε. The cells of every radius are gathered once per step in
+//! one fixed, distance-ordered layout — radius d_j's crop η_{d_j} is the first N_j slots, selected
+//! by its own mask row — instead of once per radius, which writes a third of the memory with the
+//! same information. The outputs are the inputs of the STA cross-attention graph: query = step
+//! tokens, keys/values = crop tokens under the radius's mask.
 //!
 //! The math lives in [`crop`]; [`Sta`] adapts it. Tensor contracts: `plugins/README.md`.
 
@@ -16,7 +19,9 @@ pub mod crop;
 use aeronav_plugin_sdk::{
     export_plugin, require_finite, Config, Dim, Inputs, Outputs, Plugin, PluginError, PluginKind,
 };
-use crop::{adaptive_avg_pool, disc_offsets, gather_crop, project_cell, FeatureGrid};
+use crop::{
+    adaptive_avg_pool, disc_offsets, gather_crop, prefix_within, project_cell, FeatureGrid,
+};
 use std::collections::VecDeque;
 
 /// What happens when the history is full and a new step arrives.
@@ -106,37 +111,49 @@ struct Step {
 /// The sta plugin: the pooled history of one episode.
 pub struct Sta {
     cfg: StaConfig,
-    offsets: Vec<Vec<(i64, i64)>>,
-    slots: usize,
+    /// The offsets of the largest radius, distance-ordered.
+    offsets: Vec<(i64, i64)>,
+    /// N_j: how many leading slots each radius uses.
+    radius_slots: Vec<usize>,
     history: VecDeque<Step>,
     next_index: i64,
     view_dim: Option<usize>,
     // Reused between steps so that a step allocates nothing once warm.
     scratch_centers: Vec<(i64, i64)>,
-    scratch_mask: Vec<f32>,
+    scratch_valid: Vec<f32>,
     scratch_cells: Vec<i64>,
 }
 
 impl Sta {
     pub fn new(cfg: StaConfig) -> Sta {
-        let offsets: Vec<_> = cfg.radii.iter().map(|&r| disc_offsets(r)).collect();
-        let slots = offsets.iter().map(Vec::len).max().unwrap_or(0);
+        let largest = cfg.radii.iter().copied().fold(0.0, f64::max);
+        let offsets = disc_offsets(largest);
+        let radius_slots = cfg
+            .radii
+            .iter()
+            .map(|&r| prefix_within(&offsets, r))
+            .collect();
         Sta {
             cfg,
             offsets,
-            slots,
+            radius_slots,
             history: VecDeque::new(),
             next_index: 0,
             view_dim: None,
             scratch_centers: Vec::new(),
-            scratch_mask: Vec::new(),
+            scratch_valid: Vec::new(),
             scratch_cells: Vec::new(),
         }
     }
 
-    /// N_max: the padded crop size (the number of cells of the largest radius).
+    /// N: the padded crop size (the number of cells of the largest radius).
     pub fn crop_slots(&self) -> usize {
-        self.slots
+        self.offsets.len()
+    }
+
+    /// N_j for each configured radius, in configuration order.
+    pub fn radius_slots(&self) -> &[usize] {
+        &self.radius_slots
     }
 
     pub fn history_len(&self) -> usize {
@@ -210,32 +227,44 @@ impl Sta {
                 dst.copy_from_slice(&s.tokens);
             }
         }
-        let j = self.offsets.len();
-        let (n, d) = (self.slots, map.dim);
+        let j = self.radius_slots.len();
+        let (n, d) = (self.offsets.len(), map.dim);
         self.scratch_centers.clear();
         self.scratch_centers.extend(
             self.history
                 .iter()
                 .map(|s| project_cell(grid_from_world, s.x, s.y)),
         );
-        self.scratch_mask.resize(t * j * n, 0.0);
-        self.scratch_cells.resize(t * j * n * 2, 0);
-        let tokens = out.alloc::<f32>("crop_tokens", &[t, j, n, d])?;
+        self.scratch_valid.resize(t * n, 0.0);
+        self.scratch_cells.resize(t * n * 2, 0);
+        let tokens = out.alloc::<f32>("crop_tokens", &[t, n, d])?;
         for (ti, &center) in self.scratch_centers.iter().enumerate() {
-            for (ji, offsets) in self.offsets.iter().enumerate() {
-                let k = ti * j + ji;
-                gather_crop(
-                    map,
-                    center,
-                    offsets,
-                    &mut tokens[k * n * d..(k + 1) * n * d],
-                    &mut self.scratch_mask[k * n..(k + 1) * n],
-                    &mut self.scratch_cells[k * n * 2..(k + 1) * n * 2],
-                );
+            gather_crop(
+                map,
+                center,
+                &self.offsets,
+                &mut tokens[ti * n * d..(ti + 1) * n * d],
+                &mut self.scratch_valid[ti * n..(ti + 1) * n],
+                &mut self.scratch_cells[ti * n * 2..(ti + 1) * n * 2],
+            );
+        }
+        let mask = out.alloc::<f32>("crop_mask", &[t, j, n])?;
+        for (ti, valid) in self
+            .scratch_valid
+            .chunks_exact(n.max(1))
+            .take(t)
+            .enumerate()
+        {
+            for (ji, &nj) in self.radius_slots.iter().enumerate() {
+                let row = &mut mask[(ti * j + ji) * n..(ti * j + ji + 1) * n];
+                row[..nj].copy_from_slice(&valid[..nj]);
             }
         }
-        out.put::<f32>("crop_mask", &[t, j, n], &self.scratch_mask)?;
-        out.put::<i64>("crop_cells", &[t, j, n, 2], &self.scratch_cells)?;
+        out.put::<i64>("crop_cells", &[t, n, 2], &self.scratch_cells)?;
+        let offsets = out.alloc::<i64>("crop_offsets", &[n, 2])?;
+        for (dst, &(dr, dc)) in offsets.chunks_exact_mut(2).zip(&self.offsets) {
+            dst.copy_from_slice(&[dr, dc]);
+        }
         let wc = out.alloc::<i64>("waypoint_cells", &[t, 2])?;
         for (dst, &(r, c)) in wc.chunks_exact_mut(2).zip(&self.scratch_centers) {
             dst.copy_from_slice(&[r, c]);

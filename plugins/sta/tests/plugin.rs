@@ -55,7 +55,8 @@ fn crops_tokens_and_indices_by_hand() {
         vec![0, 1, 0],
         "no past step yet"
     );
-    assert_eq!(shape(&out, "crop_tokens"), vec![0, 3, 29, 1]);
+    assert_eq!(shape(&out, "crop_tokens"), vec![0, 29, 1]);
+    assert_eq!(shape(&out, "crop_mask"), vec![0, 3, 29]);
 
     // Step 1 at (0.2, 4.9) → cell (4, 0). Outputs describe step 0 only.
     let v1 = [0.0f32; 8];
@@ -64,17 +65,29 @@ fn crops_tokens_and_indices_by_hand() {
     assert_eq!(out.get::<i64>("temporal_index").unwrap().1, &[0]);
     assert_eq!(out.get::<i64>("waypoint_cells").unwrap().1, &[2, 2]);
     let (s, tokens) = out.get::<f32>("crop_tokens").unwrap();
-    assert_eq!(s.dims(), &[1, 3, 29, 1]);
-    // Radius 1 around (2, 2), row-major offsets: (1,2) (2,1) (2,2) (2,3) (3,2).
-    assert_eq!(&tokens[..5], &[12.0, 21.0, 22.0, 23.0, 32.0]);
-    assert!(tokens[5..29].iter().all(|&v| v == 0.0), "padding");
-    let (_, mask) = out.get::<f32>("crop_mask").unwrap();
+    assert_eq!(s.dims(), &[1, 29, 1], "one shared crop per step");
+    // Slots in distance order around (2, 2): (2,2) (1,2) (2,1) (2,3) (3,2) are radius 1.
+    assert_eq!(&tokens[..5], &[22.0, 12.0, 21.0, 23.0, 32.0]);
+    let (ms, mask) = out.get::<f32>("crop_mask").unwrap();
+    assert_eq!(ms.dims(), &[1, 3, 29]);
     let valid: Vec<f32> = mask.chunks(29).map(|m| m.iter().sum()).collect();
     // Radius 2: 13 cells, all inside; radius 3: 29 cells, the 4 at distance 3 fall outside.
     assert_eq!(valid, vec![5.0, 13.0, 25.0]);
+    assert!(mask[..5].iter().all(|&m| m == 1.0) && mask[5..29].iter().all(|&m| m == 0.0));
+    assert!(
+        mask[2 * 29 + 25..3 * 29].iter().all(|&m| m == 0.0),
+        "distance-3 slots are last"
+    );
     let (_, cells) = out.get::<i64>("crop_cells").unwrap();
-    assert_eq!(&cells[..10], &[1, 2, 2, 1, 2, 2, 2, 3, 3, 2]);
-    assert_eq!(&cells[10..12], &[-1, -1]);
+    assert_eq!(&cells[..10], &[2, 2, 1, 2, 2, 1, 2, 3, 3, 2]);
+    assert_eq!(
+        &cells[2 * 25..2 * 25 + 2],
+        &[-1, -1],
+        "(−1, 2) is outside the grid"
+    );
+    let (os, offsets) = out.get::<i64>("crop_offsets").unwrap();
+    assert_eq!(os.dims(), &[29, 2]);
+    assert_eq!(&offsets[..4], &[0, 0, -1, 0]);
 
     // Step 2: outputs now cover steps 0 and 1; step 1 sits in the corner (4, 0).
     call(&mut sta, Some((&v1, [2, 2, 2])), Some([4.0, 0.0]), &mut out).unwrap();
@@ -82,9 +95,9 @@ fn crops_tokens_and_indices_by_hand() {
     assert_eq!(out.get::<i64>("waypoint_cells").unwrap().1, &[2, 2, 4, 0]);
     let (_, mask) = out.get::<f32>("crop_mask").unwrap();
     let step1_r1: f32 = mask[3 * 29..3 * 29 + 29].iter().sum();
-    assert_eq!(step1_r1, 3.0, "(3,0), (4,0), (4,1) are inside");
+    assert_eq!(step1_r1, 3.0, "(4,0), (3,0), (4,1) are inside");
     let (_, tokens) = out.get::<f32>("crop_tokens").unwrap();
-    assert_eq!(&tokens[3 * 29..3 * 29 + 5], &[30.0, 0.0, 40.0, 41.0, 0.0]);
+    assert_eq!(&tokens[29..29 + 5], &[40.0, 30.0, 0.0, 41.0, 0.0]);
 }
 
 #[test]
