@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use aeronav_world::episode::{generate_split, save_episodes, Split, SplitOptions};
-use aeronav_world::metrics_io::{evaluate_file, Convention};
+use aeronav_world::metrics_io::{evaluate_file, table_jsonl, Convention};
 use aeronav_world::{World, WorldConfig};
 
 /// `aeronav metrics --convention avdn|citynav-vlnce|citynav-mgp FILE [--per-episode]`
@@ -18,11 +18,26 @@ pub struct MetricsArgs {
     /// Also list every episode's scores.
     #[arg(long)]
     pub per_episode: bool,
+    /// Print the papers' markdown tables (per split and difficulty) instead of JSON.
+    #[arg(long, conflicts_with = "per_episode")]
+    pub table: bool,
+    /// Model name for the table's row.
+    #[arg(long, default_value = "aeronav", requires = "table")]
+    pub model: String,
 }
 
-/// Prints one JSON object with the averaged metrics on stdout.
+/// Prints one JSON object with the averaged metrics on stdout (or, with
+/// `--table`, the markdown tables).
 pub fn metrics(args: &MetricsArgs) -> Result<(), Box<dyn std::error::Error>> {
     let convention: Convention = args.convention.parse()?;
+    if args.table {
+        let text = std::fs::read_to_string(&args.file)
+            .map_err(|e| format!("{}: {e}", args.file.display()))?;
+        let table = table_jsonl(&text, convention, &args.model)
+            .map_err(|e| format!("{}: {e}", args.file.display()))?;
+        print!("{table}");
+        return Ok(());
+    }
     let report = evaluate_file(&args.file, convention, args.per_episode)?;
     println!("{report}");
     Ok(())

@@ -262,6 +262,8 @@ pub struct PassedReference {
     pub position: Point,
     /// Distance from it to the goal.
     pub distance_to_goal: f64,
+    /// It is the target itself (the drone flew over the goal and went on).
+    pub is_target: bool,
 }
 
 /// The ground truth behind an oracle answer.
@@ -412,7 +414,8 @@ impl OracleCommander {
         let n = ctx.history.len();
         for k in 1..=max_back.min(n) {
             let view = ctx.history[n - k].corners();
-            let mut consider = |name: String, p: Point| {
+            let target_object = ctx.episode.target.object_id;
+            let mut consider = |name: String, p: Point, is_target: bool| {
                 if !geom::convex_contains_strict(&view, p) || geom::convex_contains_strict(&now, p)
                 {
                     return;
@@ -424,28 +427,29 @@ impl OracleCommander {
                         name,
                         position: p,
                         distance_to_goal: d,
+                        is_target,
                     });
                 }
             };
             for l in &layout.landmarks {
                 if !matches!(l.category, LandmarkCategory::Road | LandmarkCategory::Water) {
-                    consider(l.name.clone(), l.centroid);
+                    let is_target = target_object.is_some() && l.object_id == target_object;
+                    consider(l.name.clone(), l.centroid, is_target);
                 }
             }
             for o in &layout.objects {
+                let is_target = Some(o.id) == target_object;
                 let distinctive = o.category.has_roof()
                     && o.landmark_id.is_none()
                     && o.category != ObjectCategory::House
                     && geom::area(&o.polygon) > 300.0;
-                if distinctive {
-                    let desc = language::describe_object(
-                        o,
-                        Detail {
-                            shape: true,
-                            size: false,
-                        },
-                    );
-                    consider(format!("the {desc}"), o.centroid);
+                if distinctive || (is_target && o.landmark_id.is_none()) {
+                    let detail = Detail {
+                        shape: true,
+                        size: false,
+                    };
+                    let desc = language::describe_object(o, detail);
+                    consider(format!("the {desc}"), o.centroid, is_target);
                 }
             }
         }
@@ -500,7 +504,12 @@ impl OracleCommander {
         } else {
             format!("{} steps ago", count_word(p.steps_ago))
         };
-        Some(if p.distance_to_goal < 25.0 {
+        Some(if p.is_target {
+            format!(
+                "You flew right over it {ago} — it is {} you passed; go back.",
+                p.name
+            )
+        } else if p.distance_to_goal < 25.0 {
             format!("It is right by {} you passed {ago}.", p.name)
         } else {
             let dir = language::cardinal(geom::bearing_deg(p.position, f.goal));

@@ -425,7 +425,10 @@ pub fn ellipse_polygon(centre: Point, rx: f64, ry: f64, segments: usize) -> Vec<
 
 /// Length of a polyline.
 pub fn polyline_length(points: &[Point]) -> f64 {
-    points.windows(2).map(|w| dist(w[0], w[1])).sum()
+    points
+        .windows(2)
+        .map(|w| dist(w[0], w[1]))
+        .fold(0.0, |a, b| a + b)
 }
 
 #[cfg(test)]

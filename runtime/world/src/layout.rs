@@ -2334,6 +2334,13 @@ impl Gen {
     }
 
     fn fill_plaza(&mut self, b: Bounds) {
+        // A whole large block of paving looks wrong: keep half for offices.
+        if b.width().max(b.height()) > 95.0 {
+            let along_x = b.width() >= b.height();
+            let (plaza, rest) = split_along(b, along_x, 0.5);
+            self.fill_commercial(rest, 0.8);
+            return self.fill_plaza(plaza);
+        }
         self.scene.ground.push((rect_outline(&b), Ground::Tiles));
         let c = b.centre();
         let r = self

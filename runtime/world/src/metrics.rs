@@ -90,7 +90,7 @@ pub fn avdn_scores(path: &[AvdnPose], goal: &Quad) -> Result<AvdnScores, WorldEr
     let path_length: f64 = path
         .windows(2)
         .map(|w| geom::dist(w[0].centre(), w[1].centre()))
-        .sum();
+        .fold(0.0, |a, b| a + b);
     let gt_net = geom::dist(path[0].centre(), goal_centre);
     let final_distance = geom::dist(last.centre(), goal_centre);
     let final_iou = *ious.last().unwrap_or(&0.0);
@@ -136,8 +136,8 @@ pub fn avdn_summary(scores: &[AvdnScores]) -> AvdnSummary {
         episodes: scores.len(),
         sr: 100.0 * scores.iter().filter(|s| s.success).count() as f64 / n,
         osr: 100.0 * scores.iter().filter(|s| s.oracle_success).count() as f64 / n,
-        spl: 100.0 * scores.iter().map(|s| s.spl).sum::<f64>() / n,
-        gp: scores.iter().map(|s| s.gp).sum::<f64>() / n,
+        spl: 100.0 * scores.iter().map(|s| s.spl).fold(0.0, |a, b| a + b) / n,
+        gp: scores.iter().map(|s| s.gp).fold(0.0, |a, b| a + b) / n,
     }
 }
 
@@ -212,7 +212,10 @@ pub fn citynav_scores(
         .iter()
         .map(|p| d2(*p, goal))
         .fold(f64::INFINITY, f64::min);
-    let path_length: f64 = path.windows(2).map(|w| dist(w[0], w[1])).sum();
+    let path_length = path
+        .windows(2)
+        .map(|w| dist(w[0], w[1]))
+        .fold(0.0, |a, b| a + b);
     let straight = dist(*first, goal);
     let spl = if !success {
         0.0
@@ -251,10 +254,10 @@ pub fn citynav_summary(scores: &[CityNavScores]) -> CityNavSummary {
     let n = scores.len().max(1) as f64;
     CityNavSummary {
         episodes: scores.len(),
-        ne: scores.iter().map(|s| s.ne).sum::<f64>() / n,
+        ne: scores.iter().map(|s| s.ne).fold(0.0, |a, b| a + b) / n,
         sr: 100.0 * scores.iter().filter(|s| s.success).count() as f64 / n,
         osr: 100.0 * scores.iter().filter(|s| s.oracle_success).count() as f64 / n,
-        spl: 100.0 * scores.iter().map(|s| s.spl).sum::<f64>() / n,
+        spl: 100.0 * scores.iter().map(|s| s.spl).fold(0.0, |a, b| a + b) / n,
     }
 }
 

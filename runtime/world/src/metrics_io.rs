@@ -464,3 +464,90 @@ pub fn evaluate_file(
         message: e.to_string(),
     })
 }
+
+/// The papers' markdown tables for a JSON-lines document: for AVDN one row
+/// (`model`) with SPL / SR / GP / OSR per split; for CityNav the difficulty
+/// table (NE / SR / OSR / Anderson SPL per bin) and the "All" table, one row
+/// per split. Lines without `split` count as split "All".
+pub fn table_jsonl(text: &str, convention: Convention, model: &str) -> Result<String, WorldError> {
+    let mut ids = Vec::new();
+    match convention {
+        Convention::Avdn => {
+            let mut rows: Vec<(LineMeta, AvdnScores)> = Vec::new();
+            for (k, l) in text.lines().enumerate() {
+                let t = parse_avdn_line(l, k + 1)?;
+                check_unique(&mut ids, &t.meta, k + 1)?;
+                let s =
+                    avdn_scores(&t.path, &t.goal).map_err(|e| err(k + 1, "path", e.to_string()))?;
+                rows.push((t.meta, s));
+            }
+            if rows.is_empty() {
+                return Err(err(0, "(file)", "no trajectories"));
+            }
+            let groups = group_by_bins(
+                rows.iter()
+                    .map(|(m, s)| (m.split.as_deref(), None, s.clone())),
+            );
+            let names: Vec<String> = groups
+                .iter()
+                .map(|((split, _), _)| split.clone().unwrap_or_else(|| "All".into()))
+                .collect();
+            let cells: Vec<Option<crate::metrics::AvdnSummary>> = groups
+                .iter()
+                .map(|(_, ss)| Some(avdn_summary(ss)))
+                .collect();
+            let names_ref: Vec<&str> = names.iter().map(String::as_str).collect();
+            Ok(crate::metrics::avdn_table(&names_ref, &[(model, cells)]))
+        }
+        Convention::CityNav(conv) => {
+            let mut rows: Vec<(LineMeta, CityNavScores)> = Vec::new();
+            for (k, l) in text.lines().enumerate() {
+                let t = parse_citynav_line(l, k + 1)?;
+                check_unique(&mut ids, &t.meta, k + 1)?;
+                let positions: Vec<[f64; 3]> = t.path.iter().map(|p| p.xyz()).collect();
+                let s = citynav_scores(&positions, t.goal, conv, CITYNAV_SUCCESS_DISTANCE)
+                    .map_err(|e| err(k + 1, "path", e.to_string()))?;
+                rows.push((t.meta, s));
+            }
+            if rows.is_empty() {
+                return Err(err(0, "(file)", "no trajectories"));
+            }
+            let by_split = group_by_bins(
+                rows.iter()
+                    .map(|(m, s)| (m.split.as_deref(), None, (m.difficulty.clone(), *s))),
+            );
+            let mut bins_rows = Vec::new();
+            let mut all_rows = Vec::new();
+            let mut labels = Vec::new();
+            for ((split, _), items) in &by_split {
+                labels.push(split.clone().unwrap_or_else(|| "All".into()));
+                let bin = |name: &str| -> Option<crate::metrics::CityNavSummary> {
+                    let ss: Vec<CityNavScores> = items
+                        .iter()
+                        .filter(|(d, _)| d.as_deref().is_some_and(|d| d.eq_ignore_ascii_case(name)))
+                        .map(|(_, s)| *s)
+                        .collect();
+                    (!ss.is_empty()).then(|| citynav_summary(&ss))
+                };
+                bins_rows.push([bin("easy"), bin("medium"), bin("hard")]);
+                let all: Vec<CityNavScores> = items.iter().map(|(_, s)| *s).collect();
+                all_rows.push(citynav_summary(&all));
+            }
+            let b: Vec<(&str, &str, [Option<crate::metrics::CityNavSummary>; 3])> = labels
+                .iter()
+                .zip(&bins_rows)
+                .map(|(l, r)| (l.as_str(), model, *r))
+                .collect();
+            let a: Vec<(&str, &str, crate::metrics::CityNavSummary)> = labels
+                .iter()
+                .zip(&all_rows)
+                .map(|(l, r)| (l.as_str(), model, *r))
+                .collect();
+            Ok(format!(
+                "{}\n{}",
+                crate::metrics::citynav_bins_table(&b),
+                crate::metrics::citynav_all_table(&a)
+            ))
+        }
+    }
+}

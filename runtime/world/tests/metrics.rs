@@ -351,3 +351,25 @@ fn jsonl_errors_name_line_and_field() {
     let e = error_text("", Convention::Avdn);
     assert!(e.contains("no trajectories"), "{e}");
 }
+
+#[test]
+fn jsonl_tables_in_the_papers_layout() {
+    use aeronav_world::metrics_io::table_jsonl;
+    let lines = [
+        r#"{"id":"1","split":"Val Unseen","difficulty":"easy","path":[{"x":0,"y":0,"z":10,"yaw":0}],"goal":{"x":0,"y":0,"z":10}}"#,
+        r#"{"id":"2","split":"Val Unseen","difficulty":"hard","path":[{"x":0,"y":0,"z":10,"yaw":0}],"goal":{"x":100,"y":0,"z":10}}"#,
+    ]
+    .join("\n");
+    let t = table_jsonl(
+        &lines,
+        Convention::CityNav(CityNavConvention::Vlnce),
+        "ours",
+    )
+    .unwrap();
+    assert!(t.contains("| Val Unseen | ours | 0.00 | 100.00 | 100.00 | 100.00 | – | – | – | – | 100.00 | 0.00 | 0.00 | 0.00 |"), "{t}");
+    assert!(
+        t.contains("| Val Unseen | ours | 50.00 | 50.00 | 50.00 | 50.00 |"),
+        "{t}"
+    );
+    assert!(t.contains("Anderson SPL"));
+}
