@@ -299,12 +299,14 @@ impl Vocabulary {
     }
 
     /// The primitives a token sequence stands for.
+    // `repeat_n` needs Rust 1.82; the workspace's rust-version is 1.80.
+    #[allow(clippy::manual_repeat_n)]
     pub fn expand(&self, tokens: &[usize]) -> Vec<Primitive> {
         tokens
             .iter()
             .flat_map(|&i| {
                 let t = &self.tokens[i];
-                std::iter::repeat_n(t.primitive, t.repeat as usize)
+                std::iter::repeat(t.primitive).take(t.repeat as usize)
             })
             .collect()
     }
