@@ -124,7 +124,10 @@ fn sta_through_the_abi() {
         let out = sta.process(&inputs).unwrap();
         let (shape, tokens) = out.array::<f32>("crop_tokens").unwrap();
         assert_eq!(shape.dims(), &[step, 29, 1]);
-        assert_eq!(out.array::<f32>("crop_mask").unwrap().0.dims(), &[step, 3, 29]);
+        assert_eq!(
+            out.array::<f32>("crop_mask").unwrap().0.dims(),
+            &[step, 3, 29]
+        );
         if step == 1 {
             assert_eq!(&tokens[..5], &[22.0, 12.0, 21.0, 23.0, 32.0]);
             assert_eq!(
