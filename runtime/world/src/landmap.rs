@@ -236,28 +236,11 @@ impl LandmarkMap {
 
     /// RGB rendering: explored area, current view, landmarks, surroundings,
     /// target, then the agent as a dot with a heading arrow (compass degrees).
-    /// With `world`, the orthophoto (darkened) is the background instead of black.
+    /// With `world`, the orthophoto is the background, dimmed where the drone
+    /// has not looked and full brightness in the current view.
     pub fn render_rgb(&self, agent: Point, heading_deg: f64, world: Option<&World>) -> RgbFrame {
         let s = self.config.size_px;
         let mut img = RgbFrame::filled(s, s, palette::BACKGROUND);
-        if let Some(w) = world {
-            for r in 0..s {
-                for c in 0..s {
-                    let p = self.to_world(r as f64, c as f64);
-                    let q = w.world_to_raster(p);
-                    let v = sample_rgb(&w.ortho, q[0], q[1]);
-                    img.put(
-                        c,
-                        r,
-                        [
-                            (v[0] * 0.45) as u8,
-                            (v[1] * 0.45) as u8,
-                            (v[2] * 0.45) as u8,
-                        ],
-                    );
-                }
-            }
-        }
         let blend = |a: [u8; 3], b: [u8; 3], t: f32| -> [u8; 3] {
             [
                 (a[0] as f32 * (1.0 - t) + b[0] as f32 * t) as u8,
@@ -265,19 +248,33 @@ impl LandmarkMap {
                 (a[2] as f32 * (1.0 - t) + b[2] as f32 * t) as u8,
             ]
         };
-        let alpha = if world.is_some() { 0.55 } else { 1.0 };
         for r in 0..s {
             for c in 0..s {
                 let i = (r * s + c) as usize;
-                let mut px = img.get(c, r);
-                if self.explored[i] != 0 {
-                    px = blend(px, palette::EXPLORED, alpha * 0.8);
-                }
-                if self.current_view[i] != 0 {
-                    px = blend(px, palette::CURRENT_VIEW, alpha * 0.8);
-                }
+                let mut px = match world {
+                    // On the photo, brightness says where the drone has looked.
+                    Some(w) => {
+                        let q = w.world_to_raster(self.to_world(r as f64, c as f64));
+                        let v = sample_rgb(&w.ortho, q[0], q[1]);
+                        let k = if self.current_view[i] != 0 {
+                            1.0
+                        } else if self.explored[i] != 0 {
+                            0.7
+                        } else {
+                            0.3
+                        };
+                        [(v[0] * k) as u8, (v[1] * k) as u8, (v[2] * k) as u8]
+                    }
+                    None if self.current_view[i] != 0 => palette::CURRENT_VIEW,
+                    None if self.explored[i] != 0 => palette::EXPLORED,
+                    None => palette::BACKGROUND,
+                };
                 if self.landmarks[i] != 0 {
-                    px = blend(px, palette::LANDMARK, alpha.max(0.7));
+                    px = if world.is_some() {
+                        blend(px, palette::LANDMARK, 0.55)
+                    } else {
+                        palette::LANDMARK
+                    };
                 }
                 if self.surroundings[i] != 0 {
                     px = palette::SURROUNDINGS;
