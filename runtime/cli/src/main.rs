@@ -3,6 +3,8 @@
 
 mod bundle_cmd;
 mod generate_cmd;
+mod plugins_cmd;
+mod world_cmd;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -31,6 +33,26 @@ enum Command {
     Bundle(bundle_cmd::BundleCommand),
     /// Generate text with a bundle's language model.
     Generate(generate_cmd::GenerateArgs),
+    /// List the plugins found on the search path.
+    #[command(subcommand)]
+    Plugins(PluginsCommand),
+    /// Score trajectories (JSON lines) as the benchmarks' code does.
+    Metrics(world_cmd::MetricsArgs),
+    /// The built-in world: render it, generate episodes.
+    World(world_cmd::WorldArgs),
+}
+
+#[derive(Subcommand)]
+enum PluginsCommand {
+    /// Kind, id, version, ABI version and path of every plugin found (bundle directory, next to
+    /// this binary, AERONAV_PLUGIN_PATH); rejected files with the reason on stderr.
+    List {
+        /// Also search this bundle directory.
+        #[arg(long)]
+        bundle: Option<PathBuf>,
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -38,6 +60,11 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Command::Bundle(cmd) => bundle_cmd::run(cmd, cli.ort_lib.as_deref()),
         Command::Generate(args) => generate_cmd::run(args, cli.ort_lib.as_deref()),
+        Command::Plugins(PluginsCommand::List { bundle, json }) => {
+            plugins_cmd::plugins_list(bundle.as_deref(), *json).map(|()| ExitCode::SUCCESS)
+        }
+        Command::Metrics(args) => world_cmd::metrics(args).map(|()| ExitCode::SUCCESS),
+        Command::World(args) => world_cmd::world(args).map(|()| ExitCode::SUCCESS),
     };
     match result {
         Ok(code) => code,
