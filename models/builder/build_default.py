@@ -360,6 +360,10 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
     mf.add_graph(m, "projector", out / "projector_dinov2.onnx", *_graph_io(out / "projector_dinov2.onnx"),
                  variant="dinov2_vits14")
     mf.add_tokenizer(m, "text", out / "text_tokenizer.json", max_length=TEXT_MAX_LENGTH)
+    from builder import trainable
+    from builder.navigator import add_navigator
+
+    add_navigator(m, tile_size=224, feature_cells=7, max_temporal_index=trainable.Dims(**NAVIGATOR_DIMS).max_steps - 1)
     mf.add_tokenizer(m, "decoder", out / "decoder_tokenizer.json")
     gen = reports["decoder"]["generation"]
     mf.set_generation(m, chat_template=gen["chat_template"], bos_token_id=gen["bos_token_id"],

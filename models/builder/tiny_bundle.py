@@ -19,6 +19,7 @@ import onnx
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from builder import manifest as mf  # noqa: E402
+from builder.navigator import add_navigator  # noqa: E402
 from builder.onnx_graph import GraphBuilder, value_info_spec  # noqa: E402
 from builder.trainable import GRAPHS, Dims, Weights, linear  # noqa: E402
 
@@ -109,6 +110,7 @@ def build(out: Path, seed: int) -> None:
     for role, make in GRAPHS:
         save_graph(manifest, out, role, make(w, DIMS))
     mf.add_tokenizer(manifest, "text", out / "text_tokenizer.json", max_length=128)
+    add_navigator(manifest, tile_size=IMAGE, feature_cells=IMAGE // PATCH, max_temporal_index=DIMS.max_steps - 1)
     mf.write_manifest(out, manifest)
 
 

@@ -59,21 +59,25 @@ def projector(w: Weights, d: Dims) -> onnx.ModelProto:
 
 def sta(w: Weights, d: Dims) -> onnx.ModelProto:
     """Per past step: its pooled view tokens attend, per radius, to the map cells cropped around the
-    step's waypoint; h = attention + query + temporal embedding; the radii are concatenated."""
+    step's waypoint; h = attention + query + temporal embedding; the radii are concatenated.
+
+    The cells of every radius come as one gather (`context`, the largest radius's cells ordered by
+    distance) and each radius selects its own with a row of `context_mask` — the layout of the sta
+    plugin's `crop_tokens` / `crop_mask`."""
     g = GraphBuilder("sta")
     q = g.input("query", "float32", ["steps", "n_tau", d.model])
-    ctx = g.input("context", "float32", ["steps", "scales", "cells", d.model])
-    mask = g.input("context_mask", "float32", ["steps", "scales", "cells"])
+    ctx = g.input("context", "float32", ["steps", "cells", d.model])
+    mask = g.input("context_mask", "float32", ["steps", "radii", "cells"])
     step = g.input("step_index", "int64", ["steps", 1])
     qp = linear(g, w, q, d.model, d.model, "q_proj")
     k = linear(g, w, ctx, d.model, d.model, "k_proj")
     v = linear(g, w, ctx, d.model, d.model, "v_proj")
     q4 = g.op("Unsqueeze", [qp, g.const([1])])                          # [S,1,Nq,D]
-    kt = g.op("Transpose", [k], perm=[0, 1, 3, 2])                      # [S,R,D,K]
-    scores = g.op("Mul", [g.op("MatMul", [q4, kt]), g.const(1.0 / np.sqrt(d.model), np.float32)])
+    kt = g.op("Unsqueeze", [g.op("Transpose", [k], perm=[0, 2, 1]), g.const([1])])  # [S,1,D,K]
+    scores = g.op("Mul", [g.op("MatMul", [q4, kt]), g.const(1.0 / np.sqrt(d.model), np.float32)])  # [S,1,Nq,K]
     bias = g.op("Unsqueeze", [masked_bias(g, mask), g.const([2])])     # [S,R,1,K]
-    attn = g.op("Softmax", [g.op("Add", [scores, bias])], axis=-1)
-    mixed = g.op("MatMul", [attn, v])                                   # [S,R,Nq,D]
+    attn = g.op("Softmax", [g.op("Add", [scores, bias])], axis=-1)     # [S,R,Nq,K]
+    mixed = g.op("MatMul", [attn, g.op("Unsqueeze", [v, g.const([1])])])  # [S,R,Nq,D]
     table = g.weight("temporal.weight", w.normal(d.max_steps, d.model, scale=0.1))
     temb = g.op("Unsqueeze", [g.op("Gather", [table, step]), g.const([1])])  # [S,1,1,D]
     h = g.op("Add", [g.op("Add", [mixed, g.op("Unsqueeze", [q, g.const([1])])]), temb])

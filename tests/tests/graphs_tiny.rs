@@ -79,7 +79,7 @@ fn wrong_input_shape_and_dtype_are_named_before_onnx_runtime_runs() {
 
     let sta = loaded.graph("sta").unwrap();
     let q = Tensor::f32([2, 4, 16], vec![0.0; 128]);
-    let ctx = Tensor::f32([3, 3, 5, 16], vec![0.0; 720]);
+    let ctx = Tensor::f32([3, 5, 16], vec![0.0; 240]);
     let mask = Tensor::f32([3, 3, 5], vec![1.0; 45]);
     let step = Tensor::i64([3, 1], vec![0, 1, 2]);
     let e = sta
@@ -100,52 +100,31 @@ fn wrong_input_shape_and_dtype_are_named_before_onnx_runtime_runs() {
 }
 
 #[test]
-fn sta_masks_out_cells() {
-    // With every cell of one radius masked but one, that radius attends to exactly that cell, so
-    // changing any masked cell must not change the output.
-    let loaded = Bundle::open(tiny_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
+fn sta_masks_out_cells_per_radius() {
+    // Radius 0 sees only cell 0; radius 1 sees cells 0..3. Changing cell 2 must leave radius 0's
+    // tokens alone and change radius 1's.
+    let loaded = Bundle::open(tiny_bundle()).unwrap().load(&LoadOptions::default()).unwrap();
     let sta = loaded.graph("sta").unwrap();
-    let q = Tensor::f32(
-        [1, 2, 16],
-        (0..32).map(|i| (i as f32 * 0.1).sin()).collect(),
-    );
-    let mut ctx_data: Vec<f32> = (0..3 * 4 * 16).map(|i| (i as f32 * 0.37).cos()).collect();
-    let mut mask = vec![1.0f32; 12];
-    mask[1..4].iter_mut().for_each(|m| *m = 0.0); // radius 0: only cell 0 valid
+    let q = Tensor::f32([1, 2, 16], (0..32).map(|i| (i as f32 * 0.1).sin()).collect());
+    let mut ctx_data: Vec<f32> = (0..4 * 16).map(|i| (i as f32 * 0.37).cos()).collect();
+    let mask = vec![1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0];
     let run = |ctx: &[f32]| {
-        let ctx = Tensor::f32([1, 3, 4, 16], ctx.to_vec());
+        let ctx = Tensor::f32([1, 4, 16], ctx.to_vec());
         let m = Tensor::f32([1, 3, 4], mask.clone());
         let step = Tensor::i64([1, 1], vec![3]);
-        sta.run(&[
-            ("query", &q),
-            ("context", &ctx),
-            ("context_mask", &m),
-            ("step_index", &step),
-        ])
-        .unwrap()
-        .remove("history")
-        .unwrap()
+        sta.run(&[("query", &q), ("context", &ctx), ("context_mask", &m), ("step_index", &step)])
+            .unwrap()
+            .remove("history")
+            .unwrap()
     };
     let before = run(&ctx_data);
     assert_eq!(before.shape, vec![1, 6, 16]);
-    ctx_data[2 * 16 + 5] += 10.0; // radius 0, cell 2 (masked)
+    ctx_data[2 * 16 + 5] += 10.0;
     let after = run(&ctx_data);
-    let first_radius = |t: &Tensor| t.as_f32().unwrap()[..2 * 16].to_vec();
-    let max_diff = first_radius(&before)
-        .iter()
-        .zip(first_radius(&after))
-        .map(|(a, b)| (a - b).abs())
-        .fold(0.0f32, f32::max);
-    assert!(
-        max_diff < 1e-5,
-        "masked cell changed the output by {max_diff}"
-    );
-    ctx_data[5] += 10.0; // radius 0, cell 0 (valid)
-    let changed = run(&ctx_data);
-    assert_ne!(first_radius(&changed), first_radius(&after));
+    let radius = |t: &Tensor, r: usize| t.as_f32().unwrap()[r * 32..(r + 1) * 32].to_vec();
+    let max_diff = |a: Vec<f32>, b: Vec<f32>| a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(max_diff(radius(&before, 0), radius(&after, 0)) < 1e-5, "masked cell reached radius 0");
+    assert!(max_diff(radius(&before, 1), radius(&after, 1)) > 1e-4, "radius 1 should see cell 2");
 }
 
 #[test]

@@ -101,7 +101,7 @@ pub const ROLES: &[RoleContract] = &[
         purpose: "spatio-temporal cross-attention over cropped map cells → history tokens",
         inputs: &[
             req("query", F32, 3),
-            req("context", F32, 4),
+            req("context", F32, 3),
             req("context_mask", F32, 3),
             req("step_index", I64, 2),
         ],

@@ -47,12 +47,23 @@ impl VisionEncoder {
 
     /// Tokens [1, tokens, dim] of one image (projected when the encoder has a projector).
     pub fn encode(&mut self, image: &ImageView<'_>) -> Result<Tensor> {
-        preprocess_into(image, &self.preprocess, &mut self.pixels);
+        self.encode_batch(std::slice::from_ref(image))
+    }
+
+    /// Tokens [n, tokens, dim] of n images, run as one batch.
+    pub fn encode_batch(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
         let (w, h) = (
             self.preprocess.width as usize,
             self.preprocess.height as usize,
         );
-        let pixels = Tensor::f32([1, 3, h, w], std::mem::take(&mut self.pixels));
+        let mut batch = std::mem::take(&mut self.pixels);
+        batch.clear();
+        let mut one = Vec::new();
+        for image in images {
+            preprocess_into(image, &self.preprocess, &mut one);
+            batch.extend_from_slice(&one);
+        }
+        let pixels = Tensor::f32([images.len(), 3, h, w], batch);
         let result = self.vision.run(&[("pixel_values", &pixels)]);
         if let crate::tensor::TensorData::F32(v) = pixels.data {
             self.pixels = v;

@@ -13,6 +13,7 @@ pub mod error;
 pub mod generate;
 pub mod image;
 pub mod manifest;
+pub mod navigator;
 pub mod npy;
 pub mod ort_env;
 pub mod paths;

@@ -1,0 +1,537 @@
+//! The AerialVLA pipeline, one decision:
+//! current view → vision + projector → view tokens; hstf pastes the view into the global map R_t
+//! and cuts AnyRes tiles → vision + projector → map tokens and the map's feature grid; sta crops the
+//! grid around each past waypoint → STA graph → history tokens; the dialogue → text encoder; policy
+//! and heads → pnaq → MOVE / ASK / STOP. On ASK the decoder writes the question from the bundle's
+//! prompt. A step's view and map features are computed once: the re-decision after an answer
+//! reuses them.
+
+use std::time::Instant;
+
+use aeronav_plugin_host::{Dim, PluginInstance, TensorRef};
+use serde_json::json;
+
+use super::plugins::plugin_err;
+use super::{Action, Decision, Navigator, NavigatorOptions, Observation, Pose, Timings};
+use crate::bundle::{LoadedBundle, LoadedGraph};
+use crate::dialogue::Dialogue;
+use crate::encoders::{TextEncoder, TextStates, VisionEncoder};
+use crate::error::{Error, Result};
+use crate::generate::{ChatMessage, GenerateParams, Generator, Sampling};
+use crate::tensor::Tensor;
+use std::sync::Arc;
+
+/// What every AerialVLA episode of a navigator shares.
+pub(crate) struct Shared {
+    text: TextEncoder,
+    generator: Option<Generator>,
+    question_prompt: String,
+    sta_graph: Arc<LoadedGraph>,
+    policy: Arc<LoadedGraph>,
+    heads: Arc<LoadedGraph>,
+    max_temporal_index: i64,
+    question_max_tokens: usize,
+    /// Widths of the text encoder's states, for the empty-history placeholder.
+    model_dim: usize,
+}
+
+fn param_usize(params: &serde_json::Value, key: &str, default: usize) -> Result<usize> {
+    match params.get(key) {
+        None => Ok(default),
+        Some(v) => v
+            .as_u64()
+            .map(|n| n as usize)
+            .ok_or_else(|| Error::InvalidInput {
+                what: format!("manifest field `pipelines.aerialvla.{key}`"),
+                expected: "a non-negative integer".into(),
+                found: v.to_string(),
+            }),
+    }
+}
+
+const DEFAULT_QUESTION_PROMPT: &str = "Instruction: {instruction}\nDialogue so far:\n{dialogue}\nSituation: {situation}\nAsk the commander one short question about where to fly next.";
+
+impl Shared {
+    pub(crate) fn new(
+        bundle: &LoadedBundle,
+        params: &serde_json::Value,
+        options: &NavigatorOptions,
+    ) -> Result<Shared> {
+        if let Some(obj) = params.as_object() {
+            for key in obj.keys() {
+                if !["max_temporal_index", "question_max_tokens"].contains(&key.as_str()) {
+                    return Err(Error::Manifest {
+                        bundle: bundle.bundle.dir.clone(),
+                        message: format!(
+                            "field `pipelines.aerialvla.{key}`: unknown parameter; expected max_temporal_index or question_max_tokens"
+                        ),
+                    });
+                }
+            }
+        }
+        let generator = if options.ask && bundle.graphs.contains_key("decoder") {
+            Some(Generator::new(bundle)?)
+        } else {
+            None
+        };
+        let question_prompt = bundle
+            .bundle
+            .manifest
+            .generation
+            .as_ref()
+            .and_then(|g| g.question_prompt.clone())
+            .unwrap_or_else(|| DEFAULT_QUESTION_PROMPT.to_string());
+        let projector = bundle.graph("projector")?;
+        let model_dim = match projector.spec.outputs.first().and_then(|t| t.shape.last()) {
+            Some(crate::manifest::Dim::Fixed(n)) if *n > 0 => *n as usize,
+            other => {
+                return Err(Error::Role {
+                    bundle: bundle.bundle.dir.clone(),
+                    role: "projector".into(),
+                    message: format!("expected a fixed model width on the last axis of `embeddings`, found {other:?}"),
+                })
+            }
+        };
+        Ok(Shared {
+            text: TextEncoder::new(bundle)?,
+            generator,
+            question_prompt,
+            sta_graph: bundle.graph("sta")?,
+            policy: bundle.graph("policy")?,
+            heads: bundle.graph("heads")?,
+            max_temporal_index: param_usize(params, "max_temporal_index", 511)? as i64,
+            question_max_tokens: param_usize(params, "question_max_tokens", 40)?,
+            model_dim,
+        })
+    }
+}
+
+/// The features of the current step, kept for the re-decision after ASK.
+struct StepFeatures {
+    step: usize,
+    view_tokens: Tensor,
+    map_tokens: Tensor,
+    map_grid: Vec<f32>,
+    map_grid_shape: [usize; 3],
+    grid_from_world: [f64; 6],
+}
+
+pub(crate) struct EpisodeState {
+    view_encoder: VisionEncoder,
+    map_encoder: VisionEncoder,
+    hstf: PluginInstance,
+    sta: PluginInstance,
+    pnaq: PluginInstance,
+    packed: Vec<u8>,
+    features: Option<StepFeatures>,
+    dialogue_cache: Option<(String, TextStates)>,
+    last_progress: Option<f32>,
+}
+
+impl EpisodeState {
+    pub(crate) fn new(nav: &Navigator) -> Result<EpisodeState> {
+        let bundle = &nav.bundle;
+        let map_role = if bundle.graphs.contains_key("map_vision") {
+            "map_vision"
+        } else {
+            "vision"
+        };
+        let can_ask = nav.options.ask && bundle.graphs.contains_key("decoder");
+        let pnaq_overrides = if can_ask {
+            json!({})
+        } else {
+            json!({"ask": false})
+        };
+        Ok(EpisodeState {
+            view_encoder: VisionEncoder::new(bundle, "vision", true)?,
+            map_encoder: VisionEncoder::new(bundle, map_role, true)?,
+            hstf: nav.plugins.instantiate("map_builder", &json!({}))?,
+            sta: nav.plugins.instantiate("history_cropper", &json!({}))?,
+            pnaq: nav.plugins.instantiate("decision", &pnaq_overrides)?,
+            packed: Vec::new(),
+            features: None,
+            dialogue_cache: None,
+            last_progress: None,
+        })
+    }
+
+    pub(crate) fn step(
+        &mut self,
+        nav: &Navigator,
+        sh: &Shared,
+        obs: &Observation<'_>,
+        step: usize,
+        redecide: bool,
+        dialogue: &Dialogue,
+    ) -> Result<Decision> {
+        let mut timings = Timings::default();
+        let fresh = !(redecide && self.features.as_ref().is_some_and(|f| f.step == step));
+        if fresh {
+            self.compute_features(obs, step, &mut timings)?;
+        }
+        let f = self.features.as_ref().expect("features computed above");
+        let d = sh.model_dim;
+
+        // History crops: a fresh step records itself; a re-decision only queries.
+        let t = Instant::now();
+        let map_ref = TensorRef::new("map_features", &f.map_grid_shape, &f.map_grid)
+            .map_err(|e| plugin_err("history_cropper", e))?;
+        let gfw = TensorRef::new("grid_from_world", &[2, 3], &f.grid_from_world)
+            .map_err(|e| plugin_err("history_cropper", e))?;
+        let position = [obs.pose.x, obs.pose.y];
+        let view_grid = view_grid(&f.view_tokens, d)?;
+        let side = (view_grid.len() / d) as f64;
+        let c = side.sqrt() as usize;
+        let out = if fresh {
+            let vf = TensorRef::new("view_features", &[c, c, d], &view_grid)
+                .map_err(|e| plugin_err("history_cropper", e))?;
+            let pos = TensorRef::new("position", &[2], &position)
+                .map_err(|e| plugin_err("history_cropper", e))?;
+            self.sta.process(&[map_ref, gfw, vf, pos])
+        } else {
+            self.sta.process(&[map_ref, gfw])
+        }
+        .map_err(|e| plugin_err("history_cropper", e))?;
+        let (q_shape, q) = out
+            .array::<f32>("step_tokens")
+            .map_err(|e| plugin_err("history_cropper", e))?;
+        let (c_shape, ctx) = out
+            .array::<f32>("crop_tokens")
+            .map_err(|e| plugin_err("history_cropper", e))?;
+        let (m_shape, mask) = out
+            .array::<f32>("crop_mask")
+            .map_err(|e| plugin_err("history_cropper", e))?;
+        let temporal = out
+            .tensor::<i64>("temporal_index", &[Dim::Any])
+            .map_err(|e| plugin_err("history_cropper", e))?;
+        let steps = q_shape.dims()[0];
+        let inputs = if steps > 0 {
+            let idx: Vec<i64> = temporal
+                .iter()
+                .map(|&i| i.clamp(0, sh.max_temporal_index))
+                .collect();
+            Some((
+                Tensor::f32(q_shape.dims().to_vec(), q.to_vec()),
+                Tensor::f32(c_shape.dims().to_vec(), ctx.to_vec()),
+                Tensor::f32(m_shape.dims().to_vec(), mask.to_vec()),
+                Tensor::i64([steps, 1], idx),
+            ))
+        } else {
+            None
+        };
+        drop(out);
+        timings.add("sta", t);
+
+        let (history, history_mask) = match inputs {
+            None => (
+                Tensor::f32([1, 1, d], vec![0.0; d]),
+                Tensor::f32([1, 1], vec![0.0]),
+            ),
+            Some((q, ctx, mask, idx)) => {
+                let t = Instant::now();
+                let mut out = sh.sta_graph.run(&[
+                    ("query", &q),
+                    ("context", &ctx),
+                    ("context_mask", &mask),
+                    ("step_index", &idx),
+                ])?;
+                timings.add("sta_graph", t);
+                let h = out.remove("history").expect("declared output");
+                let n = h.len() / d;
+                (
+                    Tensor::f32([1, n, d], h.as_f32().unwrap_or_default().to_vec()),
+                    Tensor::f32([1, n], vec![1.0; n]),
+                )
+            }
+        };
+
+        // Dialogue states, recomputed only when the dialogue changed.
+        let t = Instant::now();
+        let (text, _) = dialogue.fitted(sh.text.max_length(), |s| {
+            sh.text.count_tokens(s).unwrap_or(usize::MAX)
+        });
+        if self
+            .dialogue_cache
+            .as_ref()
+            .is_none_or(|(cached, _)| *cached != text)
+        {
+            let states = sh.text.encode(&text)?;
+            self.dialogue_cache = Some((text, states));
+        }
+        let states = &self.dialogue_cache.as_ref().expect("set above").1;
+        let dialogue_mask = Tensor::f32([1, states.tokens], states.mask.clone());
+        timings.add("text", t);
+
+        let t = Instant::now();
+        let mut act = sh.policy.run(&[
+            ("view", &f.view_tokens),
+            ("map", &f.map_tokens),
+            ("history", &history),
+            ("history_mask", &history_mask),
+            ("dialogue", &states.states),
+            ("dialogue_mask", &dialogue_mask),
+        ])?;
+        timings.add("policy", t);
+        let act = act.remove("act").expect("declared output");
+        let t = Instant::now();
+        let heads = sh.heads.run(&[("act", &act)])?;
+        timings.add("heads", t);
+
+        let t = Instant::now();
+        let pose = [obs.pose.x, obs.pose.y, obs.pose.z, obs.pose.yaw_deg];
+        let scalar = |name: &str| -> Result<f32> {
+            heads[name]
+                .as_f32()
+                .and_then(|v| v.first().copied())
+                .ok_or_else(|| Error::Ort {
+                    context: "heads".into(),
+                    message: format!("output `{name}` is empty"),
+                })
+        };
+        let horizontal = heads["horizontal"].as_f32().unwrap_or_default().to_vec();
+        let (vertical, stop, progress, ask) = (
+            scalar("vertical")?,
+            scalar("stop_logit")?,
+            scalar("progress_logit")?,
+            scalar("ask_logit")?,
+        );
+        let e = |e| plugin_err("decision", e);
+        let refs = [
+            TensorRef::new("pose", &[4], &pose).map_err(e)?,
+            TensorRef::new("horizontal", &[2], &horizontal).map_err(e)?,
+            TensorRef::scalar("vertical", &vertical).map_err(e)?,
+            TensorRef::scalar("stop_logit", &stop).map_err(e)?,
+            TensorRef::scalar("progress_logit", &progress).map_err(e)?,
+            TensorRef::scalar("ask_logit", &ask).map_err(e)?,
+        ];
+        let out = self.pnaq.process(&refs).map_err(e)?;
+        let kind = out.scalar::<i64>("decision").map_err(e)?;
+        let reason = out.scalar::<i64>("reason").map_err(e)?;
+        let target = out
+            .tensor::<f64>("target", &[Dim::Exact(4)])
+            .map_err(e)?
+            .to_vec();
+        let stop_probability = out.scalar::<f32>("stop_prob").map_err(e)?;
+        let progress = out.scalar::<f32>("progress").map_err(e)?;
+        drop(out);
+        timings.add("pnaq", t);
+        self.last_progress = Some(progress);
+
+        let action = match kind {
+            0 => Action::Move {
+                target: Pose::new(target[0], target[1], target[2], target[3]),
+            },
+            1 => {
+                let t = Instant::now();
+                let question = self.question(sh, dialogue, obs, step, progress)?;
+                timings.add("decoder", t);
+                Action::Ask { question }
+            }
+            _ => Action::Stop {
+                reason: match reason {
+                    1 => "stop head".into(),
+                    2 => "maximum steps".into(),
+                    r => format!("reason {r}"),
+                },
+            },
+        };
+        let _ = nav;
+        Ok(Decision {
+            action,
+            step,
+            progress: Some(progress),
+            stop_probability: Some(stop_probability),
+            token: None,
+            ran_model: true,
+            timings,
+        })
+    }
+
+    fn compute_features(
+        &mut self,
+        obs: &Observation<'_>,
+        step: usize,
+        timings: &mut Timings,
+    ) -> Result<()> {
+        let t = Instant::now();
+        let view_tokens = self.view_encoder.encode(&obs.view)?;
+        timings.add("vision", t);
+
+        let t = Instant::now();
+        let v = obs.view;
+        self.packed.clear();
+        for row in 0..v.height {
+            self.packed
+                .extend_from_slice(&v.data[row * v.stride..row * v.stride + v.width * 3]);
+        }
+        let pose = [obs.pose.x, obs.pose.y, obs.pose.z, obs.pose.yaw_deg];
+        let e = |e| plugin_err("map_builder", e);
+        let view_ref = TensorRef::new("view", &[v.height, v.width, 3], &self.packed).map_err(e)?;
+        let pose_ref = TensorRef::new("pose", &[4], &pose).map_err(e)?;
+        let out = self.hstf.process(&[view_ref, pose_ref]).map_err(e)?;
+        let (tile_shape, tiles) = out.array::<u8>("tiles").map_err(e)?;
+        let grid = out
+            .tensor::<i64>("tile_grid", &[Dim::Exact(2)])
+            .map_err(e)?;
+        let (g_shape, global) = out.array::<u8>("global_view").map_err(e)?;
+        let gfw = out
+            .tensor::<f64>("grid_from_world", &[Dim::Exact(2), Dim::Exact(3)])
+            .map_err(e)?;
+        let (rows, cols) = (grid[0] as usize, grid[1] as usize);
+        let tile = tile_shape.dims()[1];
+        let mut grid_from_world = [0.0; 6];
+        grid_from_world.copy_from_slice(gfw);
+        timings.add("hstf", t);
+
+        let t = Instant::now();
+        let mut images = Vec::with_capacity(1 + rows * cols);
+        images.push(crate::image::ImageView::packed(
+            g_shape.dims()[1],
+            g_shape.dims()[0],
+            global,
+        )?);
+        for k in 0..rows * cols {
+            let bytes = &tiles[k * tile * tile * 3..(k + 1) * tile * tile * 3];
+            images.push(crate::image::ImageView::packed(tile, tile, bytes)?);
+        }
+        let encoded = self.map_encoder.encode_batch(&images)?;
+        drop(out);
+        timings.add("map_vision", t);
+
+        let t = Instant::now();
+        let (n_img, n_tok, d) = (encoded.shape[0], encoded.shape[1], encoded.shape[2]);
+        let data = encoded.as_f32().unwrap_or_default();
+        let c = cells_per_side(n_tok)?;
+        let skip = n_tok - c * c;
+        // The mosaic's feature grid: tile (i, j) fills grid rows i·C.., cols j·C...
+        let (hg, wg) = (rows * c, cols * c);
+        let mut map_grid = vec![0.0f32; hg * wg * d];
+        for k in 0..rows * cols {
+            let (ti, tj) = (k / cols, k % cols);
+            let base = (1 + k) * n_tok * d;
+            for r in 0..c {
+                for col in 0..c {
+                    let src = base + (skip + r * c + col) * d;
+                    let dst = ((ti * c + r) * wg + tj * c + col) * d;
+                    map_grid[dst..dst + d].copy_from_slice(&data[src..src + d]);
+                }
+            }
+        }
+        let map_tokens = Tensor::f32([1, n_img * n_tok, d], data.to_vec());
+        timings.add("glue_map", t);
+        self.features = Some(StepFeatures {
+            step,
+            view_tokens,
+            map_tokens,
+            map_grid,
+            map_grid_shape: [hg, wg, d],
+            grid_from_world,
+        });
+        Ok(())
+    }
+
+    fn question(
+        &self,
+        sh: &Shared,
+        dialogue: &Dialogue,
+        obs: &Observation<'_>,
+        step: usize,
+        progress: f32,
+    ) -> Result<String> {
+        let Some(generator) = &sh.generator else {
+            return Err(Error::InvalidInput {
+                what: "ASK decision".into(),
+                expected: "a bundle with a decoder to write the question".into(),
+                found: "no decoder".into(),
+            });
+        };
+        let situation = format!(
+            "step {}, altitude {:.0} m, heading {:.0} degrees, estimated progress {:.0}%",
+            step + 1,
+            obs.pose.z,
+            obs.pose.yaw_deg.rem_euclid(360.0),
+            progress * 100.0
+        );
+        let user = sh
+            .question_prompt
+            .replace("{instruction}", dialogue.instruction.trim())
+            .replace("{dialogue}", &dialogue.transcript())
+            .replace("{situation}", &situation);
+        let prompt = generator.chat_prompt(&[ChatMessage::new("user", &user)])?;
+        let out = generator.generate(
+            &prompt,
+            &GenerateParams {
+                max_tokens: sh.question_max_tokens,
+                sampling: Sampling::Greedy,
+            },
+        )?;
+        Ok(clean_question(&out.text))
+    }
+}
+
+/// The first line of the generated text, without a speaker label or quotes.
+pub(crate) fn clean_question(text: &str) -> String {
+    let line = text
+        .lines()
+        .map(str::trim)
+        .find(|l| !l.is_empty())
+        .unwrap_or("");
+    let mut q = line;
+    for label in ["Commander:", "Drone:", "Question:", "Q:"] {
+        if let Some(rest) = q.strip_prefix(label) {
+            q = rest.trim();
+        }
+    }
+    let q = q.trim_matches(|c| c == '"' || c == '\'' || c == ' ');
+    if q.is_empty() {
+        "Where should I fly next?".to_string()
+    } else {
+        q.to_string()
+    }
+}
+
+fn cells_per_side(tokens: usize) -> Result<usize> {
+    let c = (tokens as f64).sqrt().floor() as usize;
+    if c * c == tokens || c * c + 1 == tokens {
+        Ok(c)
+    } else {
+        Err(Error::InvalidInput {
+            what: "vision tokens".into(),
+            expected: "a square grid of tokens (optionally after one class token)".into(),
+            found: format!("{tokens} tokens"),
+        })
+    }
+}
+
+/// The current view's tokens as a [C·C·D] grid (a leading class token dropped).
+fn view_grid(view_tokens: &Tensor, d: usize) -> Result<Vec<f32>> {
+    let n = view_tokens.shape[1];
+    let c = cells_per_side(n)?;
+    let data = view_tokens.as_f32().unwrap_or_default();
+    Ok(data[(n - c * c) * d..n * d].to_vec())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn questions_lose_speaker_labels_and_trailing_lines() {
+        assert_eq!(
+            clean_question("Commander: Is it north of the park?\nThe drone"),
+            "Is it north of the park?"
+        );
+        assert_eq!(
+            clean_question("\n\n  \"Which roof is it?\"  "),
+            "Which roof is it?"
+        );
+        assert_eq!(clean_question(""), "Where should I fly next?");
+    }
+
+    #[test]
+    fn grids_accept_a_class_token() {
+        assert_eq!(cells_per_side(49).unwrap(), 7);
+        assert_eq!(cells_per_side(257).unwrap(), 16);
+        assert!(cells_per_side(50).is_err());
+    }
+}
