@@ -4,6 +4,7 @@
 mod bundle_cmd;
 mod generate_cmd;
 mod plugins_cmd;
+mod run_cmd;
 mod world_cmd;
 
 use std::path::PathBuf;
@@ -28,6 +29,10 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run one navigation episode in the built-in world; writes trajectory.png and episode.json.
+    Run(run_cmd::RunArgs),
+    /// Run many episodes of a split and print the papers' tables; `eval merge` joins shards.
+    Eval(run_cmd::EvalArgs),
     /// Check or describe a model bundle.
     #[command(subcommand)]
     Bundle(bundle_cmd::BundleCommand),
@@ -58,6 +63,8 @@ enum PluginsCommand {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Run(args) => run_cmd::run(args, cli.ort_lib.as_deref()),
+        Command::Eval(args) => run_cmd::eval(args, cli.ort_lib.as_deref()),
         Command::Bundle(cmd) => bundle_cmd::run(cmd, cli.ort_lib.as_deref()),
         Command::Generate(args) => generate_cmd::run(args, cli.ort_lib.as_deref()),
         Command::Plugins(PluginsCommand::List { bundle, json }) => {

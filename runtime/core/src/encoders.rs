@@ -95,6 +95,8 @@ pub struct TextStates {
 pub struct TextEncoder {
     graph: Arc<LoadedGraph>,
     tokenizer: Tokenizer,
+    /// The same tokenizer without truncation, for counting (cloning a tokenizer per count is slow).
+    counter: Tokenizer,
     path: PathBuf,
     max_length: usize,
 }
@@ -118,6 +120,9 @@ impl TextEncoder {
             message: e.to_string(),
         };
         let mut tokenizer = Tokenizer::from_file(&path).map_err(tok_err)?;
+        let mut counter = tokenizer.clone();
+        counter.with_truncation(None).map_err(tok_err)?;
+        counter.with_padding(None);
         let max_length = spec.max_length.unwrap_or(128);
         tokenizer
             .with_truncation(Some(TruncationParams {
@@ -131,6 +136,7 @@ impl TextEncoder {
         Ok(TextEncoder {
             graph,
             tokenizer,
+            counter,
             path,
             max_length,
         })
@@ -142,9 +148,11 @@ impl TextEncoder {
 
     /// Token count of `text` before truncation (with special tokens), for dialogue budgeting.
     pub fn count_tokens(&self, text: &str) -> Result<usize> {
-        let mut t = self.tokenizer.clone();
-        t.with_truncation(None).map_err(|e| self.tok_err(e))?;
-        Ok(t.encode(text, true).map_err(|e| self.tok_err(e))?.len())
+        Ok(self
+            .counter
+            .encode(text, true)
+            .map_err(|e| self.tok_err(e))?
+            .len())
     }
 
     fn tok_err(&self, e: tokenizers::Error) -> Error {

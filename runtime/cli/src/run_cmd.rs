@@ -1,0 +1,300 @@
+//! `aeronav run` (one episode in the built-in world) and `aeronav eval` (a split, sharded, merged).
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use aeronav_core::bundle::LoadOptions;
+use aeronav_core::navigator::{Action, Decision, Navigator, NavigatorOptions, PipelineKind};
+use aeronav_sim::eval::{evaluate, merge, tables, EvalOptions, EvalReport};
+use aeronav_sim::{draw, run_episode, CommanderChoice, Scores, StepLog};
+use aeronav_world::{generate_split, HumanCommander, Split, SplitOptions, World};
+use clap::{Args, Subcommand};
+
+type CmdResult = Result<ExitCode, Box<dyn std::error::Error>>;
+
+#[derive(Args)]
+pub struct NavigatorArgs {
+    /// The bundle directory.
+    #[arg(long, default_value = "models/default")]
+    bundle: PathBuf,
+    /// aerialvla or citynav (default: the bundle's first pipeline).
+    #[arg(long, value_parser = ["aerialvla", "citynav"])]
+    pipeline: Option<String>,
+    /// Use this vision variant (e.g. dinov2_vits14) instead of the manifest's choice.
+    #[arg(long)]
+    vision_variant: Option<String>,
+}
+
+impl NavigatorArgs {
+    fn open(
+        &self,
+        ort_lib: Option<&Path>,
+        ask: bool,
+    ) -> Result<Arc<Navigator>, Box<dyn std::error::Error>> {
+        let mut load = LoadOptions {
+            ort_library: ort_lib.map(Path::to_path_buf),
+            ..LoadOptions::default()
+        };
+        if let Some(v) = &self.vision_variant {
+            load.variants.insert("vision".into(), v.clone());
+        }
+        let options = NavigatorOptions {
+            pipeline: self.pipeline.as_deref().and_then(PipelineKind::parse),
+            load,
+            ask,
+            plugin_dirs: Vec::new(),
+        };
+        Ok(Arc::new(Navigator::open(&self.bundle, options)?))
+    }
+}
+
+#[derive(Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    nav: NavigatorArgs,
+    /// World seed (any seed of a split: train/val-seen 100–199, val-unseen 1000–1049, test-unseen 2000–2049).
+    #[arg(long, default_value_t = 2000)]
+    world_seed: u64,
+    /// Episode id (e.g. test-unseen-w2000-00003) or its index within the world (default 0).
+    #[arg(long)]
+    episode: Option<String>,
+    #[arg(long, default_value = "oracle", value_parser = ["oracle", "human", "none"])]
+    commander: String,
+    /// Where trajectory.png and episode.json are written.
+    #[arg(long, default_value = "out")]
+    out: PathBuf,
+}
+
+fn split_of(seed: u64) -> Option<Split> {
+    [Split::TestUnseen, Split::ValUnseen, Split::Train]
+        .into_iter()
+        .find(|s| s.world_seeds().contains(&seed))
+}
+
+fn describe(d: &Decision) -> String {
+    let est = match (d.progress, d.stop_probability) {
+        (Some(p), Some(s)) => format!("  progress {p:.2}  stop {s:.2}"),
+        _ => String::new(),
+    };
+    let timing: Vec<String> = d
+        .timings
+        .stages
+        .iter()
+        .map(|(s, t)| format!("{s} {t:.1}"))
+        .collect();
+    let timing = if d.ran_model {
+        format!(
+            "  [{} | total {:.1} ms]",
+            timing.join(", "),
+            d.timings.total_ms
+        )
+    } else {
+        String::new()
+    };
+    let token = d
+        .token
+        .as_ref()
+        .map(|t| format!(" {t}"))
+        .unwrap_or_default();
+    match &d.action {
+        Action::Move { target } => format!(
+            "MOVE{token} → ({:.1}, {:.1}, z {:.1}, yaw {:.0}°){est}{timing}",
+            target.x, target.y, target.z, target.yaw_deg
+        ),
+        Action::Ask { question } => format!("ASK  \"{question}\"{est}{timing}"),
+        Action::Stop { reason } => format!("STOP ({reason}){token}{est}{timing}"),
+    }
+}
+
+fn print_step(log: &StepLog) {
+    println!("step {:>3}  {}", log.step, describe(&log.decision));
+    if let Some(a) = &log.answer {
+        println!("          commander: \"{a}\"");
+    }
+    if let Some(r) = &log.rejected {
+        println!("          the world refused the move: {r}");
+    }
+}
+
+pub fn run(args: &RunArgs, ort_lib: Option<&Path>) -> CmdResult {
+    let split = split_of(args.world_seed).ok_or_else(|| {
+        format!(
+            "--world-seed {}: expected a seed of a split (100–199, 1000–1049, 2000–2049)",
+            args.world_seed
+        )
+    })?;
+    let opts = SplitOptions::default();
+    let worlds_before = args.world_seed - split.world_seeds().start;
+    let episodes = generate_split(
+        split,
+        (worlds_before as usize + 1) * opts.episodes_per_world,
+        &opts,
+    )?;
+    let in_world: Vec<_> = episodes
+        .iter()
+        .filter(|e| e.world_seed() == Some(args.world_seed))
+        .collect();
+    let episode = match &args.episode {
+        None => in_world.first().copied(),
+        Some(key) => in_world.iter().copied().find(|e| &e.id == key).or_else(|| {
+            key.parse::<usize>()
+                .ok()
+                .and_then(|i| in_world.get(i).copied())
+        }),
+    }
+    .ok_or_else(|| {
+        format!(
+            "--episode {:?}: no such episode in world {}; its episodes are {}",
+            args.episode,
+            args.world_seed,
+            in_world
+                .iter()
+                .map(|e| e.id.as_str())
+                .collect::<Vec<_>>()
+                .join(", ")
+        )
+    })?;
+    let navigator = args.nav.open(ort_lib, args.commander != "none")?;
+    println!(
+        "aeronav {} | bundle {} | pipeline {} | episode {} ({}, {:.0} m to the goal)",
+        env!("CARGO_PKG_VERSION"),
+        args.nav.bundle.display(),
+        navigator.pipeline(),
+        episode.id,
+        episode.difficulty.map(|d| d.name()).unwrap_or("?"),
+        episode.start_goal_distance_m
+    );
+    println!("instruction: {}", episode.instruction);
+    let world = World::generate(args.world_seed, &opts.world_config)?;
+    let mut commander = match args.commander.as_str() {
+        "oracle" => CommanderChoice::Oracle { seed: 7 },
+        "human" => CommanderChoice::Custom(Box::new(HumanCommander::stdio())),
+        _ => CommanderChoice::None,
+    };
+    let result = run_episode(&navigator, &world, episode, &mut commander, print_step)?;
+    std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
+    let png = args.out.join("trajectory.png");
+    draw::trajectory_png(&world, episode, &result, &png)?;
+    let json_path = args.out.join("episode.json");
+    std::fs::write(&json_path, serde_json::to_string_pretty(&result)?)
+        .map_err(|e| format!("{}: {e}", json_path.display()))?;
+    match &result.scores {
+        Scores::Avdn(s) => println!(
+            "result ({}): success {}  oracle success {}  SPL {:.3}  GP {:.1} m  final IoU {:.3}  {} steps, {} questions",
+            result.ended, s.success, s.oracle_success, s.spl, s.gp, s.final_iou, result.path.len() - 1, result.questions
+        ),
+        Scores::CityNav { vlnce, mgp } => println!(
+            "result ({}): NE {:.1} m (3D), {:.1} m (2D)  success {} / {}  oracle success {}  Anderson SPL {:.3}  {} steps",
+            result.ended, vlnce.ne, mgp.ne, vlnce.success, mgp.success, vlnce.oracle_success, vlnce.spl, result.path.len() - 1
+        ),
+    }
+    println!("wrote {} and {}", png.display(), json_path.display());
+    Ok(ExitCode::SUCCESS)
+}
+
+#[derive(Args)]
+#[command(args_conflicts_with_subcommands = true)]
+pub struct EvalArgs {
+    #[command(subcommand)]
+    merge: Option<EvalCommand>,
+    #[command(flatten)]
+    nav: NavigatorArgs,
+    /// train, val-seen, val-unseen or test-unseen.
+    #[arg(long)]
+    split: Option<String>,
+    #[arg(long, default_value_t = 20)]
+    episodes: usize,
+    #[arg(long, default_value = "oracle", value_parser = ["oracle", "none"])]
+    commander: String,
+    /// Write the report (every episode's scores) as JSON.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Run shard I of N (episodes whose index ≡ I mod N), e.g. 0/2.
+    #[arg(long)]
+    shard: Option<String>,
+}
+
+#[derive(Subcommand)]
+pub enum EvalCommand {
+    /// Merge shard reports into the report of one run; prints the tables.
+    Merge {
+        files: Vec<PathBuf>,
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+fn write_report(
+    report: &EvalReport,
+    path: &Option<PathBuf>,
+) -> Result<(), Box<dyn std::error::Error>> {
+    if let Some(p) = path {
+        std::fs::write(p, serde_json::to_string_pretty(report)?)
+            .map_err(|e| format!("{}: {e}", p.display()))?;
+        eprintln!("wrote {}", p.display());
+    }
+    Ok(())
+}
+
+pub fn eval(args: &EvalArgs, ort_lib: Option<&Path>) -> CmdResult {
+    if let Some(EvalCommand::Merge { files, json }) = &args.merge {
+        let mut reports = Vec::new();
+        for f in files {
+            let text = std::fs::read_to_string(f).map_err(|e| format!("{}: {e}", f.display()))?;
+            reports.push(
+                serde_json::from_str::<EvalReport>(&text)
+                    .map_err(|e| format!("{}: not an eval report: {e}", f.display()))?,
+            );
+        }
+        let merged = merge(reports)?;
+        print!("{}", tables(&merged, "aeronav"));
+        write_report(&merged, json)?;
+        return Ok(ExitCode::SUCCESS);
+    }
+    let split = args
+        .split
+        .as_deref()
+        .ok_or("--split is required (train, val-seen, val-unseen, test-unseen)")?;
+    let split = Split::parse(split)?;
+    let shard = match &args.shard {
+        None => None,
+        Some(s) => {
+            let parsed = s
+                .split_once('/')
+                .and_then(|(i, n)| Some((i.parse::<usize>().ok()?, n.parse::<usize>().ok()?)));
+            match parsed {
+                Some((i, n)) if n > 0 && i < n => Some((i, n)),
+                _ => {
+                    return Err(
+                        format!("--shard {s}: expected I/N with 0 ≤ I < N, e.g. 0/2").into(),
+                    )
+                }
+            }
+        }
+    };
+    let navigator = args.nav.open(ort_lib, args.commander == "oracle")?;
+    let bar = indicatif::ProgressBar::new(0);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{bar:40} {pos}/{len} episodes ({elapsed}, eta {eta})",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar()),
+    );
+    let opts = EvalOptions {
+        split,
+        episodes: args.episodes,
+        shard,
+        oracle_seed: (args.commander == "oracle").then_some(7),
+    };
+    let report = evaluate(&navigator, &opts, |done, total| {
+        bar.set_length(total as u64);
+        bar.set_position(done as u64);
+    })?;
+    bar.finish_and_clear();
+    print!("{}", tables(&report, "aeronav"));
+    std::io::stdout().flush().ok();
+    write_report(&report, &args.json)?;
+    Ok(ExitCode::SUCCESS)
+}
