@@ -103,28 +103,50 @@ fn wrong_input_shape_and_dtype_are_named_before_onnx_runtime_runs() {
 fn sta_masks_out_cells_per_radius() {
     // Radius 0 sees only cell 0; radius 1 sees cells 0..3. Changing cell 2 must leave radius 0's
     // tokens alone and change radius 1's.
-    let loaded = Bundle::open(tiny_bundle()).unwrap().load(&LoadOptions::default()).unwrap();
+    let loaded = Bundle::open(tiny_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap();
     let sta = loaded.graph("sta").unwrap();
-    let q = Tensor::f32([1, 2, 16], (0..32).map(|i| (i as f32 * 0.1).sin()).collect());
+    let q = Tensor::f32(
+        [1, 2, 16],
+        (0..32).map(|i| (i as f32 * 0.1).sin()).collect(),
+    );
     let mut ctx_data: Vec<f32> = (0..4 * 16).map(|i| (i as f32 * 0.37).cos()).collect();
     let mask = vec![1.0, 0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 0.0, 1.0, 1.0, 1.0, 1.0];
     let run = |ctx: &[f32]| {
         let ctx = Tensor::f32([1, 4, 16], ctx.to_vec());
         let m = Tensor::f32([1, 3, 4], mask.clone());
         let step = Tensor::i64([1, 1], vec![3]);
-        sta.run(&[("query", &q), ("context", &ctx), ("context_mask", &m), ("step_index", &step)])
-            .unwrap()
-            .remove("history")
-            .unwrap()
+        sta.run(&[
+            ("query", &q),
+            ("context", &ctx),
+            ("context_mask", &m),
+            ("step_index", &step),
+        ])
+        .unwrap()
+        .remove("history")
+        .unwrap()
     };
     let before = run(&ctx_data);
     assert_eq!(before.shape, vec![1, 6, 16]);
     ctx_data[2 * 16 + 5] += 10.0;
     let after = run(&ctx_data);
     let radius = |t: &Tensor, r: usize| t.as_f32().unwrap()[r * 32..(r + 1) * 32].to_vec();
-    let max_diff = |a: Vec<f32>, b: Vec<f32>| a.iter().zip(&b).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
-    assert!(max_diff(radius(&before, 0), radius(&after, 0)) < 1e-5, "masked cell reached radius 0");
-    assert!(max_diff(radius(&before, 1), radius(&after, 1)) > 1e-4, "radius 1 should see cell 2");
+    let max_diff = |a: Vec<f32>, b: Vec<f32>| {
+        a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0f32, f32::max)
+    };
+    assert!(
+        max_diff(radius(&before, 0), radius(&after, 0)) < 1e-5,
+        "masked cell reached radius 0"
+    );
+    assert!(
+        max_diff(radius(&before, 1), radius(&after, 1)) > 1e-4,
+        "radius 1 should see cell 2"
+    );
 }
 
 #[test]

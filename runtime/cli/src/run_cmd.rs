@@ -44,7 +44,7 @@ impl NavigatorArgs {
             pipeline: self.pipeline.as_deref().and_then(PipelineKind::parse),
             load,
             ask,
-            plugin_dirs: Vec::new(),
+            ..NavigatorOptions::default()
         };
         Ok(Arc::new(Navigator::open(&self.bundle, options)?))
     }

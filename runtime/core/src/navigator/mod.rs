@@ -186,6 +186,9 @@ pub struct NavigatorOptions {
     pub ask: bool,
     /// Extra directories to search for plugins (after the bundle directory and the binary's).
     pub plugin_dirs: Vec<PathBuf>,
+    /// Plugin kind → configuration fields that replace the manifest's (e.g. a benchmark raising
+    /// `decision.max_steps`). Validated by the plugin like the manifest's own.
+    pub plugin_overrides: std::collections::BTreeMap<String, serde_json::Value>,
 }
 
 impl Default for NavigatorOptions {
@@ -195,6 +198,7 @@ impl Default for NavigatorOptions {
             load: LoadOptions::default(),
             ask: true,
             plugin_dirs: Vec::new(),
+            plugin_overrides: Default::default(),
         }
     }
 }
@@ -253,7 +257,12 @@ impl Navigator {
                 ),
             })?;
         let loaded = Arc::new(bundle.load(&options.load)?);
-        let plugins = NavigatorPlugins::open(&loaded, pipeline, &options.plugin_dirs)?;
+        let plugins = NavigatorPlugins::open(
+            &loaded,
+            pipeline,
+            &options.plugin_dirs,
+            &options.plugin_overrides,
+        )?;
         let shared = match pipeline {
             PipelineKind::AerialVla => Shared::AerialVla(Box::new(aerialvla::Shared::new(
                 &loaded, &params, &options,
@@ -318,6 +327,16 @@ pub struct Episode {
     step: usize,
     pending_question: Option<String>,
     finished: bool,
+}
+
+impl std::fmt::Debug for Episode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Episode")
+            .field("pipeline", &self.navigator.pipeline)
+            .field("step", &self.step)
+            .field("finished", &self.finished)
+            .finish()
+    }
 }
 
 impl Episode {

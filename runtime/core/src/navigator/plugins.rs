@@ -35,6 +35,7 @@ impl NavigatorPlugins {
         bundle: &LoadedBundle,
         pipeline: PipelineKind,
         extra_dirs: &[PathBuf],
+        overrides: &BTreeMap<String, serde_json::Value>,
     ) -> Result<NavigatorPlugins> {
         let standard = PluginSearchPath::new(Some(&bundle.bundle.dir));
         let search = PluginSearchPath::from_dirs(
@@ -52,11 +53,14 @@ impl NavigatorPlugins {
                     "field `plugins.{kind}`: the {pipeline} pipeline needs a {kind} plugin, found none"
                 ),
             })?;
-            let spec =
+            let mut spec =
                 PluginSpec::from_manifest_entry(kind, entry).map_err(|e| Error::Manifest {
                     bundle: bundle.bundle.dir.clone(),
                     message: e.to_string(),
                 })?;
+            if let Some(extra) = overrides.get(*kind) {
+                spec.config = merged(&spec.config, extra);
+            }
             let library = search.open(&spec).map_err(|e| plugin_err(kind, e))?;
             // Configuration errors surface now, at load, not in the middle of an episode.
             drop(
@@ -78,20 +82,26 @@ impl NavigatorPlugins {
             .libraries
             .get(kind)
             .ok_or_else(|| Error::Plugin(format!("{kind}: not opened")))?;
-        let mut config = spec.config.clone();
-        if let (Some(obj), Some(extra)) = (config.as_object_mut(), overrides.as_object()) {
-            for (k, v) in extra {
-                obj.insert(k.clone(), v.clone());
-            }
-        } else if config.is_null() && overrides.is_object() {
-            config = overrides.clone();
-        }
         library
-            .instantiate(&config)
+            .instantiate(&merged(&spec.config, overrides))
             .map_err(|e| plugin_err(kind, e))
     }
 
     pub fn spec(&self, kind: &str) -> Option<&PluginSpec> {
         self.libraries.get(kind).map(|(_, s)| s)
     }
+}
+
+/// `base` with the fields of `extra` replacing its own (both JSON objects; null counts as empty).
+fn merged(base: &serde_json::Value, extra: &serde_json::Value) -> serde_json::Value {
+    let mut out = match base {
+        serde_json::Value::Null => serde_json::Value::Object(Default::default()),
+        other => other.clone(),
+    };
+    if let (Some(obj), Some(extra)) = (out.as_object_mut(), extra.as_object()) {
+        for (k, v) in extra {
+            obj.insert(k.clone(), v.clone());
+        }
+    }
+    out
 }

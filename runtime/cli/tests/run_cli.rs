@@ -1,0 +1,199 @@
+//! End-to-end through the binary: `aeronav run` on the real default bundle in the built-in world,
+//! `aeronav eval` with shards merged, `aeronav plugins list`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+fn repo_root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../..")
+        .canonicalize()
+        .unwrap()
+}
+
+fn bundle(name: &str) -> PathBuf {
+    let dir = repo_root().join("models").join(name);
+    assert!(
+        dir.join("manifest.json").is_file(),
+        "{} is missing: run `bash models/setup.sh`",
+        dir.display()
+    );
+    dir
+}
+
+/// The plugins are dev-dependencies, built into `deps/` beside the binary's directory.
+fn aeronav(args: &[&str]) -> Output {
+    let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
+    let deps = exe.parent().unwrap().join("deps");
+    Command::new(exe)
+        .args(args)
+        .env("AERONAV_PLUGIN_PATH", deps)
+        .output()
+        .unwrap()
+}
+
+fn text(o: &Output) -> (String, String) {
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn run_with_the_oracle_on_the_default_bundle_writes_the_picture_and_the_record() {
+    let out_dir = tempfile::tempdir().unwrap();
+    let o = aeronav(&[
+        "run",
+        "--bundle",
+        bundle("default").to_str().unwrap(),
+        "--commander",
+        "oracle",
+        "--out",
+        out_dir.path().to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(stdout.contains("instruction: "), "{stdout}");
+    assert!(stdout.contains("step   0  "), "{stdout}");
+    assert!(stdout.contains("result ("), "{stdout}");
+    let png = out_dir.path().join("trajectory.png");
+    let img = image::open(&png).unwrap().to_rgb8();
+    assert!(img.width() > 100 && img.height() > 100);
+    // The start (blue) and the path's end (red) markers are drawn.
+    assert!(img.pixels().any(|p| p.0 == [0, 120, 255]));
+    assert!(img.pixels().any(|p| p.0 == [230, 30, 30]));
+    let record: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.path().join("episode.json")).unwrap(),
+    )
+    .unwrap();
+    let steps = record["steps"].as_array().unwrap();
+    assert!(!steps.is_empty());
+    assert_eq!(record["pipeline"], "aerialvla");
+    assert!(
+        record["scores"]["final_iou"].as_f64().is_some(),
+        "{}",
+        record["scores"]
+    );
+    let asks = steps
+        .iter()
+        .filter(|s| s["decision"]["action"]["kind"] == "ask")
+        .count();
+    assert_eq!(record["questions"].as_u64().unwrap() as usize, asks);
+    if asks > 0 {
+        assert!(
+            img.pixels().any(|p| p.0 == [230, 0, 230]),
+            "question markers are drawn"
+        );
+        assert!(
+            steps.iter().any(|s| s["answer"].is_string()),
+            "the oracle answered"
+        );
+    }
+}
+
+#[test]
+fn citynav_run_on_the_default_bundle_completes() {
+    let out_dir = tempfile::tempdir().unwrap();
+    let o = aeronav(&[
+        "run",
+        "--bundle",
+        bundle("default").to_str().unwrap(),
+        "--pipeline",
+        "citynav",
+        "--commander",
+        "none",
+        "--out",
+        out_dir.path().to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    let record: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(out_dir.path().join("episode.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(record["pipeline"], "citynav");
+    assert!(record["scores"]["vlnce"]["ne"].as_f64().unwrap() >= 0.0);
+}
+
+#[test]
+fn two_eval_shards_merged_equal_one_run() {
+    let dir = tempfile::tempdir().unwrap();
+    let tiny = bundle("tiny");
+    let path = |n: &str| dir.path().join(n).to_str().unwrap().to_string();
+    let eval = |extra: &[&str], json: &str| {
+        let mut args = vec![
+            "eval",
+            "--bundle",
+            tiny.to_str().unwrap(),
+            "--split",
+            "val-unseen",
+            "--episodes",
+            "6",
+            "--commander",
+            "none",
+            "--json",
+        ];
+        let p = path(json);
+        args.push(&p);
+        args.extend_from_slice(extra);
+        let o = aeronav(&args);
+        let (stdout, stderr) = text(&o);
+        assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+        stdout
+    };
+    let full_table = eval(&[], "full.json");
+    assert!(
+        full_table.contains("| Model |") && full_table.contains("val-unseen SPL"),
+        "{full_table}"
+    );
+    assert!(full_table.contains("6 episodes"), "{full_table}");
+    eval(&["--shard", "0/2"], "a.json");
+    eval(&["--shard", "1/2"], "b.json");
+    let o = aeronav(&[
+        "eval",
+        "merge",
+        &path("a.json"),
+        &path("b.json"),
+        "--json",
+        &path("merged.json"),
+    ]);
+    let (merged_table, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    assert_eq!(merged_table, full_table);
+    let read = |n: &str| -> serde_json::Value {
+        serde_json::from_str(&std::fs::read_to_string(path(n)).unwrap()).unwrap()
+    };
+    assert_eq!(read("merged.json"), read("full.json"));
+    assert_eq!(read("a.json")["episodes"].as_array().unwrap().len(), 3);
+
+    let o = aeronav(&["eval", "merge", &path("a.json"), &path("a.json")]);
+    assert!(!o.status.success());
+    assert!(text(&o).1.contains("appears in more than one report"));
+}
+
+#[test]
+fn plugins_list_json_shows_the_four_plugins_with_their_kinds() {
+    let o = aeronav(&["plugins", "list", "--json"]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "{stderr}");
+    let list: serde_json::Value = serde_json::from_str(&stdout).unwrap();
+    let kinds: std::collections::BTreeMap<String, String> = list
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["id"].as_str().unwrap().to_string(),
+                p["kind"].as_str().unwrap().to_string(),
+            )
+        })
+        .collect();
+    for (id, kind) in [
+        ("aeronav.hstf", "map_builder"),
+        ("aeronav.sta", "history_cropper"),
+        ("aeronav.pnaq", "decision"),
+        ("aeronav.action_grouping", "action_grouping"),
+    ] {
+        assert_eq!(kinds.get(id).map(String::as_str), Some(kind), "{stdout}");
+    }
+}

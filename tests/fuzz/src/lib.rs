@@ -1,0 +1,374 @@
+//! The checks behind aeronav's fuzz targets. Each `check_*` function takes one fuzzer input, runs
+//! it through a parser or validator of the real crates and panics only when that code misbehaves:
+//! it panicked itself, returned an error that does not say where the problem is, or broke a
+//! property that must hold for every input it accepts (a parse that does not survive its own
+//! writer, a compression that does not expand back). The files under `fuzz_targets/` are one line
+//! each, so a new target is a new function here, a `[[bin]]` in Cargo.toml and a seed folder.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+
+use arbitrary::{Arbitrary, Unstructured};
+
+/// `aeronav_core::manifest::Manifest::parse`.
+pub fn check_manifest(data: &[u8]) {
+    use aeronav_core::manifest::Manifest;
+    // `Manifest::read` rejects non-UTF-8 files before parsing (read_to_string), so the parser only
+    // ever sees text.
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let bundle = Path::new("fuzz-bundle");
+    let manifest = match Manifest::parse(bundle, text) {
+        Ok(m) => m,
+        Err(e) => {
+            let message = e.to_string();
+            assert!(
+                message.contains("fuzz-bundle") && message.contains("manifest.json"),
+                "the error does not name the bundle and file: {message}"
+            );
+            return;
+        }
+    };
+    // What the runtime accepted, written back, must be accepted again and mean the same thing.
+    let written = serde_json::to_string(&manifest).expect("a parsed manifest serialises");
+    let reread = Manifest::parse(bundle, &written)
+        .unwrap_or_else(|e| panic!("a parsed manifest does not re-parse: {e}\n{written}"));
+    assert_eq!(
+        serde_json::to_value(&manifest).unwrap(),
+        serde_json::to_value(&reread).unwrap(),
+        "the manifest changed on a write/read round trip"
+    );
+    // Role lookups under the manifest's own selection and under every variant name it offers.
+    let none = BTreeMap::new();
+    let roles: Vec<&String> = manifest
+        .graphs
+        .keys()
+        .chain(manifest.variants.keys())
+        .collect();
+    for role in &roles {
+        let _ = manifest.graph_for(role, &none);
+    }
+    for (role, variants) in &manifest.variants {
+        for name in variants.keys() {
+            let pick = BTreeMap::from([(role.clone(), name.clone())]);
+            let (variant, spec) = manifest
+                .graph_for(role, &pick)
+                .expect("an explicitly chosen, existing variant is found");
+            assert_eq!(variant, Some(name.as_str()));
+            assert!(std::ptr::eq(spec, &variants[name]));
+        }
+    }
+}
+
+/// `aeronav_world::parse_episodes` (what `load_episodes` runs on a file's text).
+pub fn check_episodes(data: &[u8]) {
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let episodes = match aeronav_world::parse_episodes(text, "fuzz.json") {
+        Ok(e) => e,
+        Err(e) => {
+            let message = e.to_string();
+            assert!(
+                message.starts_with("fuzz.json: "),
+                "the error does not name the file: {message}"
+            );
+            // A syntax or type error names its position; the only other failures are the
+            // format/version check on a document that parsed.
+            assert!(
+                message.contains(" line ") || message.contains("expected format"),
+                "the error does not say where: {message}"
+            );
+            return;
+        }
+    };
+    // save_episodes' writer and this reader must agree on every accepted file.
+    let file = aeronav_world::episode::EpisodeFile::new(episodes.clone());
+    let written = serde_json::to_string_pretty(&file).expect("accepted episodes serialise");
+    let reread = aeronav_world::parse_episodes(&written, "rewritten.json")
+        .unwrap_or_else(|e| panic!("accepted episodes do not re-parse: {e}\n{written}"));
+    assert_eq!(
+        reread, episodes,
+        "episodes changed on a write/read round trip"
+    );
+    for episode in &episodes {
+        let _ = episode.goal_side();
+        let _ = episode.world_seed();
+    }
+}
+
+/// `aeronav_world::metrics_io::{evaluate_jsonl, table_jsonl}` under every convention.
+pub fn check_trajectories(data: &[u8]) {
+    use aeronav_world::metrics::CityNavConvention;
+    use aeronav_world::metrics_io::{evaluate_jsonl, table_jsonl, Convention};
+    let Ok(text) = std::str::from_utf8(data) else {
+        return;
+    };
+    let lines = text.lines().count();
+    for convention in [
+        Convention::Avdn,
+        Convention::CityNav(CityNavConvention::Vlnce),
+        Convention::CityNav(CityNavConvention::GoalPredictor),
+    ] {
+        match evaluate_jsonl(text, convention, true) {
+            Ok(report) => {
+                let v: serde_json::Value = serde_json::from_str(&report)
+                    .unwrap_or_else(|e| panic!("the report is not JSON ({e}): {report}"));
+                assert_eq!(
+                    v["episodes"].as_u64(),
+                    Some(lines as u64),
+                    "every line is one episode: {report}"
+                );
+                for key in ["SR", "OSR"] {
+                    let rate = v[key].as_f64().expect("rates are numbers");
+                    assert!((0.0..=100.0).contains(&rate), "{key} = {rate}");
+                }
+                let _ = table_jsonl(text, convention, "fuzz").expect("a scored file tabulates");
+            }
+            Err(e) => check_line_error(&e, lines),
+        }
+        if let Err(e) = table_jsonl(text, convention, "fuzz") {
+            check_line_error(&e, lines);
+        }
+    }
+}
+
+fn check_line_error(e: &aeronav_world::WorldError, lines: usize) {
+    match e {
+        aeronav_world::WorldError::MetricsLine { line, field, .. } => {
+            assert!(*line <= lines, "line {line} of a {lines}-line text: {e}");
+            assert!(!field.is_empty(), "the error names no field: {e}");
+        }
+        other => panic!("a trajectory error that names no line: {other}"),
+    }
+}
+
+/// A vocabulary, a parse mode and inputs for the action-grouping plugin's parser and coder.
+#[derive(Debug, Arbitrary)]
+pub struct ActionTokenInput {
+    /// (primitive other than STOP, repeat); filtered as `GroupingConfig::from_json` does.
+    composites: Vec<(u8, u8)>,
+    fallback: u8,
+    text: String,
+    primitives: Vec<u8>,
+}
+
+/// `aeronav_action_grouping::vocab::Vocabulary::{parse, compress, expand, render}`.
+pub fn check_action_tokens(data: &[u8]) {
+    use aeronav_action_grouping::vocab::{OnInvalid, Primitive, Vocabulary};
+    let Ok(input) = ActionTokenInput::arbitrary_take_rest(Unstructured::new(data)) else {
+        return;
+    };
+    // The configuration rules of from_json: FORWARD..DOWN, repeat 2..=64, no pair twice.
+    let mut composites: Vec<(Primitive, u32)> = Vec::new();
+    for &(p, r) in input.composites.iter().take(12) {
+        let primitive = Primitive::ALL[1 + p as usize % 5];
+        let repeat = 2 + r as u32 % 63;
+        if !composites.contains(&(primitive, repeat)) {
+            composites.push((primitive, repeat));
+        }
+    }
+    let vocab = Vocabulary::new(&composites);
+    let fallback = input.fallback as usize % vocab.len();
+
+    let strict = vocab.parse(&input.text, OnInvalid::Error, fallback);
+    let repair = vocab
+        .parse(&input.text, OnInvalid::Repair, fallback)
+        .expect("repair mode never fails");
+    assert!(!repair.tokens.is_empty(), "repair yields at least one token");
+    assert!(repair.tokens.iter().all(|&t| t < vocab.len()));
+    match &strict {
+        Ok(parsed) => {
+            assert!(!parsed.tokens.is_empty() && !parsed.repaired);
+            assert!(parsed.tokens.iter().all(|&t| t < vocab.len()));
+            // Clean text needs no repair and both modes read it alike.
+            assert_eq!(
+                (&repair.tokens, repair.repaired),
+                (&parsed.tokens, false),
+                "strict and repair disagree on {:?}",
+                input.text
+            );
+        }
+        Err(e) => assert!(
+            e.message.contains("allowed tokens"),
+            "a strict error lists the allowed tokens: {}",
+            e.message
+        ),
+    }
+    // Rendering any parse gives text that parses strictly to the same tokens.
+    let rendered = vocab.render(&repair.tokens);
+    let back = vocab
+        .parse(&rendered, OnInvalid::Error, fallback)
+        .unwrap_or_else(|e| panic!("rendered tokens {rendered:?} do not parse: {e}"));
+    assert_eq!(back.tokens, repair.tokens);
+
+    // expand(compress(p)) == p, and grouping never needs more tokens than primitives.
+    let primitives: Vec<Primitive> = input
+        .primitives
+        .iter()
+        .map(|&b| Primitive::ALL[b as usize % 6])
+        .collect();
+    let compressed = vocab.compress(&primitives);
+    assert!(compressed.len() <= primitives.len());
+    assert!(compressed.iter().all(|&t| t < vocab.len()));
+    assert_eq!(
+        vocab.expand(&compressed),
+        primitives,
+        "expand(compress(p)) != p"
+    );
+    // Compressing an expansion never needs more tokens than the expansion was made of.
+    let expanded = vocab.expand(&repair.tokens);
+    assert!(vocab.compress(&expanded).len() <= repair.tokens.len());
+}
+
+/// `aeronav_core::npy::parse_npy`.
+pub fn check_npy(data: &[u8]) {
+    use aeronav_core::npy::{parse_npy, NpyData};
+    match parse_npy(Path::new("fuzz.npy"), data) {
+        Ok(array) => {
+            let count = match &array.data {
+                NpyData::F32(v) => v.len(),
+                NpyData::I64(v) => v.len(),
+                NpyData::I32(v) => v.len(),
+                NpyData::U8(v) => v.len(),
+                NpyData::Bool(v) => v.len(),
+            };
+            let product = array
+                .shape
+                .iter()
+                .try_fold(1usize, |acc, &d| acc.checked_mul(d));
+            assert_eq!(
+                product,
+                Some(count),
+                "shape {:?} does not match the {count} elements read",
+                array.shape
+            );
+        }
+        Err(e) => {
+            let message = e.to_string();
+            assert!(message.contains("fuzz.npy"), "the error does not name the file: {message}");
+        }
+    }
+}
+
+/// A raw `aeronav_tensor` as an untrusted plugin could fill it, over a buffer the fuzzer also
+/// controls.
+#[derive(Debug, Arbitrary)]
+pub struct TensorViewInput {
+    name: Vec<u8>,
+    dtype: u32,
+    ndim: u32,
+    shape: [i64; 8],
+    /// Offset of the data pointer into the buffer (misaligned pointers included).
+    offset: u8,
+    /// byte_len; kept within the buffer (the ABI's safety contract), see `check_tensor_view`.
+    byte_len: u64,
+    null_data: bool,
+    null_shape: bool,
+    /// `from_slice`: the host's constructor for its own inputs.
+    slice_shape: Vec<usize>,
+    buffer: Vec<u8>,
+}
+
+/// `aeronav_plugin_abi::TensorView::{from_raw, from_slice, as_slice, expect}`.
+pub fn check_tensor_view(data: &[u8]) {
+    use aeronav_plugin_abi::{ffi, DType, Dim, TensorView, MAX_NDIM};
+    let Ok(input) = TensorViewInput::arbitrary_take_rest(Unstructured::new(data)) else {
+        return;
+    };
+    assert!(MAX_NDIM <= input.shape.len());
+    // The buffer is copied into u64 storage so that offset 0 is 8-aligned and every other
+    // alignment can be reached through `offset`.
+    let mut storage = vec![0u64; input.buffer.len().div_ceil(8) + 1];
+    let bytes: &mut [u8] = unsafe {
+        std::slice::from_raw_parts_mut(storage.as_mut_ptr() as *mut u8, storage.len() * 8)
+    };
+    bytes[..input.buffer.len()].copy_from_slice(&input.buffer);
+    let offset = (input.offset as usize).min(bytes.len());
+    let available = (bytes.len() - offset) as u64;
+    // The safety contract of from_raw: the pointers are valid for what the fields claim. Lengths
+    // past the buffer are therefore either clamped into it or kept only when no data pointer is
+    // passed (a null pointer with a non-zero length must be rejected, not read).
+    let byte_len = if input.null_data {
+        input.byte_len
+    } else {
+        input.byte_len % (available + 1)
+    };
+    let mut name = input.name.clone();
+    name.retain(|&b| b != 0);
+    name.push(0);
+    let raw = ffi::Tensor {
+        name: name.as_ptr() as *const std::ffi::c_char,
+        dtype: input.dtype % 8,
+        ndim: if input.ndim % 4 == 0 {
+            input.ndim
+        } else {
+            input.ndim % (MAX_NDIM as u32 + 1)
+        },
+        shape: if input.null_shape {
+            std::ptr::null()
+        } else {
+            input.shape.as_ptr()
+        },
+        data: if input.null_data {
+            std::ptr::null()
+        } else {
+            bytes[offset..].as_ptr() as *const std::ffi::c_void
+        },
+        byte_len,
+    };
+    // SAFETY: name is NUL-terminated; shape holds 8 ≥ MAX_NDIM extents (from_raw reads at most
+    // MAX_NDIM); data, when non-null, is valid for byte_len bytes by construction above.
+    match unsafe { TensorView::from_raw(&raw) } {
+        Ok(view) => {
+            assert_eq!(view.bytes().len() as u64, raw.byte_len);
+            let count = view
+                .shape
+                .element_count()
+                .expect("an accepted shape does not overflow");
+            assert_eq!(view.element_count(), count);
+            assert_eq!(count * view.dtype.size(), view.bytes().len());
+            let any = vec![Dim::Any; view.shape.ndim()];
+            // Exactly one typed view succeeds: the one of the tensor's dtype.
+            let typed = [
+                view.as_slice::<u8>().map(|s| s.len()).ok(),
+                view.as_slice::<f32>().map(|s| s.len()).ok(),
+                view.as_slice::<f64>().map(|s| s.len()).ok(),
+                view.as_slice::<i32>().map(|s| s.len()).ok(),
+                view.as_slice::<i64>().map(|s| s.len()).ok(),
+            ];
+            let ok: Vec<usize> = typed.iter().flatten().copied().collect();
+            assert_eq!(ok, vec![count], "typed views of a {} tensor", view.describe());
+            let sum: f64 = match view.dtype {
+                DType::U8 => view.expect::<u8>(&any).unwrap().iter().map(|&v| v as f64).sum(),
+                DType::F32 => view.expect::<f32>(&any).unwrap().iter().map(|&v| v as f64).sum(),
+                DType::F64 => view.expect::<f64>(&any).unwrap().iter().sum(),
+                DType::I32 => view.expect::<i32>(&any).unwrap().iter().map(|&v| v as f64).sum(),
+                DType::I64 => view.expect::<i64>(&any).unwrap().iter().map(|&v| v as f64).sum(),
+            };
+            std::hint::black_box(sum);
+        }
+        Err((_, problem)) => {
+            let _ = problem.to_string();
+        }
+    }
+
+    // from_slice on the host side: any shape against any slice length.
+    let floats: Vec<f32> = input
+        .buffer
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    let name = String::from_utf8_lossy(&input.name).into_owned();
+    match TensorView::from_slice::<f32>(&name, &input.slice_shape, &floats) {
+        Ok(view) => {
+            assert_eq!(view.element_count(), floats.len());
+            assert_eq!(view.shape.dims(), &input.slice_shape[..]);
+            assert_eq!(view.as_slice::<f32>().unwrap().len(), floats.len());
+        }
+        Err(problem) => {
+            let _ = problem.to_string();
+        }
+    }
+}

@@ -1,0 +1,267 @@
+//! The navigator's step loop through real ONNX Runtime sessions and real plugins loaded through the
+//! C plugin ABI: the step protocol, input checks, both pipelines, determinism across threads.
+
+use std::collections::BTreeMap;
+use std::sync::Arc;
+
+use aeronav_core::image::ImageView;
+use aeronav_core::navigator::{
+    Action, Navigator, NavigatorOptions, Observation, PipelineKind, Pose,
+};
+use aeronav_tests::{default_bundle, tiny_bundle};
+use serde_json::json;
+
+/// A view that depends on the pose, so that moving changes what the drone sees.
+fn view_at(pose: &Pose, size: usize) -> Vec<u8> {
+    let mut v = Vec::with_capacity(size * size * 3);
+    for r in 0..size {
+        for c in 0..size {
+            let x = pose.x + c as f64 - size as f64 / 2.0;
+            let y = pose.y - r as f64 + size as f64 / 2.0;
+            let a = ((x / 17.0).sin() * 127.0 + 128.0) as u8;
+            let b = ((y / 23.0).cos() * 127.0 + 128.0) as u8;
+            v.extend_from_slice(&[a, b, a / 2 + b / 2]);
+        }
+    }
+    v
+}
+
+fn open(
+    bundle: &std::path::Path,
+    pipeline: PipelineKind,
+    overrides: BTreeMap<String, serde_json::Value>,
+) -> Arc<Navigator> {
+    let options = NavigatorOptions {
+        pipeline: Some(pipeline),
+        plugin_overrides: overrides,
+        ..NavigatorOptions::default()
+    };
+    Arc::new(Navigator::open(bundle, options).unwrap())
+}
+
+/// Runs up to `limit` decisions, flying to each MOVE target; returns the decisions.
+fn fly(nav: &Arc<Navigator>, limit: usize) -> Vec<aeronav_core::navigator::Decision> {
+    let mut pose = Pose::new(500.0, 500.0, 50.0, 0.0);
+    let mut ep = nav
+        .begin("fly to the red roof past the pond", pose)
+        .unwrap();
+    let mut out = Vec::new();
+    for _ in 0..limit {
+        let pixels = view_at(&pose, 48);
+        let map = view_at(&Pose::new(pose.y, pose.x, 0.0, 0.0), 40);
+        let obs = Observation {
+            view: ImageView::packed(48, 48, &pixels).unwrap(),
+            pose,
+            landmark_map: Some(ImageView::packed(40, 40, &map).unwrap()),
+        };
+        let d = ep.step(&obs).unwrap();
+        out.push(d.clone());
+        match d.action {
+            Action::Move { target } => pose = target,
+            Action::Stop { .. } => break,
+            Action::Ask { .. } => ep.answer("go north").unwrap(),
+        }
+    }
+    out
+}
+
+#[test]
+fn aerialvla_decisions_carry_estimates_and_the_step_advances_on_move() {
+    // A stop threshold of 1 keeps the random-weight heads from stopping at once.
+    let nav = open(
+        &tiny_bundle(),
+        PipelineKind::AerialVla,
+        BTreeMap::from([(
+            "decision".into(),
+            json!({"stop_threshold": 1.0, "max_steps": 6}),
+        )]),
+    );
+    let decisions = fly(&nav, 20);
+    assert_eq!(decisions.len(), 7, "6 moves, then STOP at max_steps");
+    for (i, d) in decisions.iter().enumerate() {
+        assert_eq!(d.step, i);
+        let p = d.progress.unwrap();
+        assert!((0.0..=1.0).contains(&p));
+        assert!(d.timings.get("vision") > 0.0 && d.timings.get("policy") > 0.0);
+        assert!(d.timings.total_ms >= d.timings.stages.iter().map(|(_, t)| t).sum::<f64>());
+    }
+    assert!(matches!(&decisions[6].action, Action::Stop { reason } if reason == "maximum steps"));
+    // From the second step on there is history, so the STA graph runs.
+    assert_eq!(decisions[0].timings.get("sta_graph"), 0.0);
+    assert!(decisions[3].timings.get("sta_graph") > 0.0);
+}
+
+#[test]
+fn the_same_inputs_give_the_same_decisions_on_parallel_threads() {
+    let nav = open(
+        &tiny_bundle(),
+        PipelineKind::AerialVla,
+        BTreeMap::from([(
+            "decision".into(),
+            json!({"stop_threshold": 1.0, "max_steps": 5}),
+        )]),
+    );
+    let actions = |ds: Vec<aeronav_core::navigator::Decision>| {
+        ds.into_iter().map(|d| d.action).collect::<Vec<_>>()
+    };
+    let sequential = actions(fly(&nav, 10));
+    let handles: Vec<_> = (0..3)
+        .map(|_| {
+            let nav = Arc::clone(&nav);
+            std::thread::spawn(move || {
+                fly(&nav, 10)
+                    .into_iter()
+                    .map(|d| d.action)
+                    .collect::<Vec<_>>()
+            })
+        })
+        .collect();
+    for h in handles {
+        assert_eq!(h.join().unwrap(), sequential);
+    }
+}
+
+#[test]
+fn bad_inputs_are_errors_that_name_what_is_wrong_and_keep_the_record() {
+    let nav = open(
+        &tiny_bundle(),
+        PipelineKind::AerialVla,
+        BTreeMap::from([("decision".into(), json!({"stop_threshold": 1.0}))]),
+    );
+    let pose = Pose::new(500.0, 500.0, 50.0, 0.0);
+    let e = nav
+        .begin("x", Pose::new(f64::NAN, 0.0, 0.0, 0.0))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("start pose.x: expected a finite number, found NaN"),
+        "{e}"
+    );
+    let mut ep = nav.begin("fly north", pose).unwrap();
+    let pixels = view_at(&pose, 32);
+    let good = Observation {
+        view: ImageView::packed(32, 32, &pixels).unwrap(),
+        pose,
+        landmark_map: None,
+    };
+    ep.step(&good).unwrap();
+    let bad = Observation {
+        pose: Pose::new(1.0, f64::INFINITY, 50.0, 0.0),
+        ..good
+    };
+    let e = ep.step(&bad).unwrap_err().to_string();
+    assert!(
+        e.contains("pose.y: expected a finite number, found inf"),
+        "{e}"
+    );
+    let e = ep.answer("north").unwrap_err().to_string();
+    assert!(
+        e.contains("expected an answer right after an ASK decision"),
+        "{e}"
+    );
+    assert_eq!(
+        ep.record().steps.len(),
+        1,
+        "the failed step did not lose the first one"
+    );
+    ep.step(&good).unwrap();
+    assert_eq!(ep.record().steps.len(), 2);
+}
+
+#[test]
+fn citynav_needs_its_landmark_map_and_executes_grouped_primitives_one_per_step() {
+    let nav = open(&tiny_bundle(), PipelineKind::CityNav, BTreeMap::new());
+    let pose = Pose::new(500.0, 500.0, 50.0, 90.0);
+    let mut ep = nav.begin("fly to the red roof", pose).unwrap();
+    let pixels = view_at(&pose, 32);
+    let no_map = Observation {
+        view: ImageView::packed(32, 32, &pixels).unwrap(),
+        pose,
+        landmark_map: None,
+    };
+    let e = ep.step(&no_map).unwrap_err().to_string();
+    assert!(e.contains("observation.landmark_map"), "{e}");
+
+    let decisions = fly(&nav, 60);
+    assert!(!decisions.is_empty());
+    let mut queued = 0;
+    for w in decisions.windows(2) {
+        let (a, b) = (&w[0], &w[1]);
+        if !b.ran_model {
+            queued += 1;
+            assert_eq!(
+                a.token, b.token,
+                "a queued primitive belongs to the token that produced it"
+            );
+        }
+        if let (Action::Move { target: t }, true) = (&a.action, a.ran_model) {
+            assert!(t.x.is_finite() && t.z >= 5.0 - 1e-9);
+        }
+    }
+    let tokens: Vec<&str> = decisions
+        .iter()
+        .filter(|d| d.ran_model)
+        .filter_map(|d| d.token.as_deref())
+        .collect();
+    assert!(
+        tokens
+            .iter()
+            .all(|t| t.starts_with('[') && t.ends_with(']')),
+        "{tokens:?}"
+    );
+    let grouped = tokens.iter().any(|t| t.contains(" x"));
+    assert_eq!(
+        grouped,
+        queued > 0,
+        "composite tokens queue primitives: {tokens:?}"
+    );
+}
+
+#[test]
+fn default_bundle_asks_then_decides_again_at_the_same_step_without_asking_twice() {
+    // ask_threshold 0 makes the ask head fire whenever asking is allowed.
+    let nav = open(
+        &default_bundle(),
+        PipelineKind::AerialVla,
+        BTreeMap::from([(
+            "decision".into(),
+            json!({"ask_threshold": 0.0, "stop_threshold": 1.0, "question_budget": 1}),
+        )]),
+    );
+    let pose = Pose::new(500.0, 500.0, 50.0, 0.0);
+    let mut ep = nav
+        .begin("Fly to the blue-roofed warehouse north of the pond.", pose)
+        .unwrap();
+    let pixels = view_at(&pose, 224);
+    let obs = Observation {
+        view: ImageView::packed(224, 224, &pixels).unwrap(),
+        pose,
+        landmark_map: None,
+    };
+    let first = ep.step(&obs).unwrap();
+    let Action::Ask { question } = &first.action else {
+        panic!("expected ASK, got {:?}", first.action)
+    };
+    assert!(!question.trim().is_empty());
+    assert!(first.timings.get("decoder") > 0.0);
+    ep.answer("Head north about 80 meters; it is just past the pond.")
+        .unwrap();
+    let second = ep.step(&obs).unwrap();
+    assert_eq!(
+        second.step, first.step,
+        "the re-decision belongs to the same step"
+    );
+    assert!(
+        matches!(second.action, Action::Move { .. }),
+        "{:?}",
+        second.action
+    );
+    assert_eq!(
+        second.timings.get("vision"),
+        0.0,
+        "the step's view features are reused"
+    );
+    assert_eq!(ep.dialogue().turns.len(), 1);
+    assert_eq!(ep.dialogue().turns[0].question, *question);
+    assert!(ep.dialogue().avdn_text().contains("[QUE]"));
+}
