@@ -23,11 +23,16 @@ fn tiny_bundle() -> PathBuf {
     dir
 }
 
+/// The plugins are dev-dependencies, built into `deps/` beside the binary's directory.
 fn aeronav(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_aeronav"))
-        .args(args)
-        .output()
-        .unwrap()
+    command().args(args).output().unwrap()
+}
+
+fn command() -> Command {
+    let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
+    let mut c = Command::new(exe);
+    c.env("AERONAV_PLUGIN_PATH", exe.parent().unwrap().join("deps"));
+    c
 }
 
 fn stderr(o: &Output) -> String {
@@ -237,7 +242,7 @@ fn missing_onnx_runtime_library_names_what_was_tried() {
         "{err}"
     );
 
-    let out = Command::new(env!("CARGO_BIN_EXE_aeronav"))
+    let out = command()
         .args(["bundle", "verify", tiny_bundle().to_str().unwrap()])
         .env("AERONAV_ORT_LIB", "/nonexistent/lib.so")
         .output()
@@ -249,7 +254,7 @@ fn missing_onnx_runtime_library_names_what_was_tried() {
     );
 
     let empty = tempfile::tempdir().unwrap();
-    let out = Command::new(env!("CARGO_BIN_EXE_aeronav"))
+    let out = command()
         .args(["bundle", "verify", tiny_bundle().to_str().unwrap()])
         .env_remove("AERONAV_ORT_LIB")
         .env("AERONAV_CACHE_DIR", empty.path())
@@ -312,6 +317,24 @@ fn too_old_onnx_runtime_library_is_refused_with_its_version() {
             && err.contains(lib.to_str().unwrap()),
         "{err}"
     );
+}
+
+#[test]
+fn plugins_named_by_the_manifest_are_verified() {
+    let tmp = copy_of_tiny();
+    edit_manifest(tmp.path(), |m| m["plugins"]["decision"]["id"] = "aeronav.pnaq2".into());
+    let err = stderr(&verify(tmp.path()));
+    assert!(err.contains("plugin decision:") && err.contains("aeronav.pnaq2"), "{err}");
+
+    let tmp = copy_of_tiny();
+    edit_manifest(tmp.path(), |m| m["plugins"]["history_cropper"]["config"]["radii"] = serde_json::json!([]));
+    let err = stderr(&verify(tmp.path()));
+    assert!(err.contains("plugin history_cropper:") && err.contains("radii"), "{err}");
+
+    let tmp = copy_of_tiny();
+    edit_manifest(tmp.path(), |m| m["plugins"]["map_builder"]["sha256"] = "0".repeat(64).into());
+    let err = stderr(&verify(tmp.path()));
+    assert!(err.contains("plugin map_builder:") && err.contains(&"0".repeat(64)), "{err}");
 }
 
 #[test]

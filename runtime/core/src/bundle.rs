@@ -263,6 +263,24 @@ impl Bundle {
         problems
     }
 
+    /// Checks every plugin the manifest names: its entry, the library found on the standard search
+    /// path (sha256 pin checked before loading, ABI version, kind, id) and its configuration (by
+    /// creating one instance).
+    pub fn verify_plugins(&self) -> Vec<Problem> {
+        let search = aeronav_plugin_host::PluginSearchPath::new(Some(&self.dir));
+        let mut problems = Vec::new();
+        for (kind, entry) in &self.manifest.plugins {
+            let label = format!("plugin {kind}");
+            let result = aeronav_plugin_host::PluginSpec::from_manifest_entry(kind, entry)
+                .and_then(|spec| search.open(&spec).map(|lib| (lib, spec)))
+                .and_then(|(lib, spec)| lib.instantiate(&spec.config).map(drop));
+            if let Err(e) = result {
+                problems.push(self.problem(None, None, format!("{label}: {e}")));
+            }
+        }
+        problems
+    }
+
     /// Returns true when the file exists and its hash matches.
     fn check_pinned(
         &self,
@@ -310,6 +328,7 @@ impl Bundle {
         if !problems.is_empty() {
             return problems;
         }
+        problems.extend(self.verify_plugins());
         let rt = match ort_env::runtime(options.ort_library.as_deref()) {
             Ok(rt) => rt,
             Err(e) => {
