@@ -322,19 +322,34 @@ fn too_old_onnx_runtime_library_is_refused_with_its_version() {
 #[test]
 fn plugins_named_by_the_manifest_are_verified() {
     let tmp = copy_of_tiny();
-    edit_manifest(tmp.path(), |m| m["plugins"]["decision"]["id"] = "aeronav.pnaq2".into());
+    edit_manifest(tmp.path(), |m| {
+        m["plugins"]["decision"]["id"] = "aeronav.pnaq2".into()
+    });
     let err = stderr(&verify(tmp.path()));
-    assert!(err.contains("plugin decision:") && err.contains("aeronav.pnaq2"), "{err}");
+    assert!(
+        err.contains("plugin decision:") && err.contains("aeronav.pnaq2"),
+        "{err}"
+    );
 
     let tmp = copy_of_tiny();
-    edit_manifest(tmp.path(), |m| m["plugins"]["history_cropper"]["config"]["radii"] = serde_json::json!([]));
+    edit_manifest(tmp.path(), |m| {
+        m["plugins"]["history_cropper"]["config"]["radii"] = serde_json::json!([])
+    });
     let err = stderr(&verify(tmp.path()));
-    assert!(err.contains("plugin history_cropper:") && err.contains("radii"), "{err}");
+    assert!(
+        err.contains("plugin history_cropper:") && err.contains("radii"),
+        "{err}"
+    );
 
     let tmp = copy_of_tiny();
-    edit_manifest(tmp.path(), |m| m["plugins"]["map_builder"]["sha256"] = "0".repeat(64).into());
+    edit_manifest(tmp.path(), |m| {
+        m["plugins"]["map_builder"]["sha256"] = "0".repeat(64).into()
+    });
     let err = stderr(&verify(tmp.path()));
-    assert!(err.contains("plugin map_builder:") && err.contains(&"0".repeat(64)), "{err}");
+    assert!(
+        err.contains("plugin map_builder:") && err.contains(&"0".repeat(64)),
+        "{err}"
+    );
 }
 
 #[test]
