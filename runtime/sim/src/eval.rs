@@ -192,11 +192,9 @@ pub fn tables(report: &EvalReport, model: &str) -> String {
                 let summary = |bin: Option<&str>| {
                     let scores: Vec<_> = by_bin(report, bin)
                         .filter_map(|e| match &e.scores {
-                            Scores::CityNav { vlnce, mgp } => Some(if pick_vlnce {
-                                *vlnce
-                            } else {
-                                *mgp
-                            }),
+                            Scores::CityNav { vlnce, mgp } => {
+                                Some(if pick_vlnce { *vlnce } else { *mgp })
+                            }
                             _ => None,
                         })
                         .collect();
