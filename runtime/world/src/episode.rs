@@ -270,13 +270,28 @@ pub fn save_episodes(path: &Path, episodes: &[Episode]) -> Result<(), WorldError
 /// Reads an episode file written by [`save_episodes`].
 pub fn load_episodes(path: &Path) -> Result<Vec<Episode>, WorldError> {
     let text = std::fs::read_to_string(path).map_err(|e| WorldError::io(path, e))?;
-    let file: EpisodeFile = serde_json::from_str(&text).map_err(|e| WorldError::Format {
-        path: path.display().to_string(),
-        message: format!("not an aeronav episode file: {e}"),
+    parse_episodes(&text, &path.display().to_string())
+}
+
+/// Parses the text of an episode file; `source` (the file name) starts every error message, and a
+/// malformed document's error names the JSON path of the offending field and its line and column.
+pub fn parse_episodes(text: &str, source: &str) -> Result<Vec<Episode>, WorldError> {
+    let de = &mut serde_json::Deserializer::from_str(text);
+    let file: EpisodeFile = serde_path_to_error::deserialize(de).map_err(|e| {
+        let field = e.path().to_string();
+        let at = if field.is_empty() || field == "." {
+            String::new()
+        } else {
+            format!("field `{field}`: ")
+        };
+        WorldError::Format {
+            path: source.to_string(),
+            message: format!("not an aeronav episode file: {at}{}", e.into_inner()),
+        }
     })?;
     if file.format != EPISODE_FORMAT || file.version != EPISODE_FORMAT_VERSION {
         return Err(WorldError::Format {
-            path: path.display().to_string(),
+            path: source.to_string(),
             message: format!(
                 "expected format `{EPISODE_FORMAT}` version {EPISODE_FORMAT_VERSION}, found `{}` version {}",
                 file.format, file.version

@@ -47,7 +47,8 @@ pub use commander::{
     Commander, CommanderContext, Dialogue, HumanCommander, NoCommander, OracleCommander,
 };
 pub use episode::{
-    generate_split, load_episodes, save_episodes, Difficulty, Episode, Split, SplitOptions,
+    generate_split, load_episodes, parse_episodes, save_episodes, Difficulty, Episode, Split,
+    SplitOptions,
 };
 pub use error::WorldError;
 pub use frame::RgbFrame;

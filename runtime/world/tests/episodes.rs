@@ -161,3 +161,26 @@ fn episode_file_round_trip() {
         "{e}"
     );
 }
+
+#[test]
+fn episode_file_errors_name_the_field_and_line() {
+    let eps = generate_split(Split::ValSeen, 2, &SplitOptions::default()).unwrap();
+    let file = aeronav_world::episode::EpisodeFile::new(eps.clone());
+    let mut value = serde_json::to_value(&file).unwrap();
+    value["episodes"][1]["avdn"]["start"]["side"] = serde_json::json!("wide");
+    let text = serde_json::to_string_pretty(&value).unwrap();
+    let e = aeronav_world::parse_episodes(&text, "bad.json")
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("bad.json: ") && e.contains("field `episodes[1].avdn.start.side`"),
+        "{e}"
+    );
+    let line = text.lines().position(|l| l.contains("\"wide\"")).unwrap() + 1;
+    assert!(e.contains(&format!("line {line} ")), "{e}");
+    let text = serde_json::to_string(&file).unwrap();
+    assert_eq!(
+        aeronav_world::parse_episodes(&text, "ok.json").unwrap(),
+        eps
+    );
+}
