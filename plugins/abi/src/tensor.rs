@@ -304,10 +304,15 @@ impl<'a> TensorView<'a> {
             .element_count()
             .ok_or(TensorProblem::SizeOverflow(shape))?;
         if count != data.len() {
+            // A shape whose byte size overflows fits no slice: say so rather than report a
+            // wrapped byte count.
+            let Some(expected) = count.checked_mul(T::DTYPE.size()) else {
+                return Err(TensorProblem::SizeOverflow(shape));
+            };
             return Err(TensorProblem::ByteLen {
                 dtype: T::DTYPE,
                 shape,
-                expected: (count * T::DTYPE.size()) as u64,
+                expected: expected as u64,
                 found: std::mem::size_of_val(data) as u64,
             });
         }
@@ -344,6 +349,12 @@ impl<'a> TensorView<'a> {
                 expected: format!("dtype {}", T::DTYPE),
                 found: self.describe(),
             });
+        }
+        // An empty tensor's bytes may be the dangling `&[]` of from_raw, aligned only to 1: a
+        // typed slice must not be made from that pointer (undefined behaviour, an abort where UB
+        // checks are on).
+        if self.bytes.is_empty() {
+            return Ok(&[]);
         }
         // SAFETY: dtype equals T's, so size and alignment were checked against T when the view was
         // made (from_raw checks alignment; from_slice starts from a &[T]); every bit pattern is a
@@ -465,6 +476,33 @@ mod tests {
         assert_eq!(view.as_slice::<f32>().unwrap().len(), 0);
     }
 
+    /// Found by the tensor_view fuzz target (tests/fuzz/regressions/tensor_view/): an empty i32
+    /// tensor with a null data pointer gave a typed slice over a pointer aligned only to 1.
+    #[test]
+    fn empty_tensors_give_aligned_empty_slices_for_every_dtype() {
+        fn check<T: Element>(name: &CString, shape: &[i64], data: *const u8) {
+            let t = raw(name, T::DTYPE, shape, data, 0);
+            let view = unsafe { TensorView::from_raw(&t) }.unwrap();
+            let slice = view.as_slice::<T>().unwrap();
+            assert!(slice.is_empty());
+            assert_eq!(slice.as_ptr() as usize % std::mem::align_of::<T>(), 0);
+            let any = vec![Dim::Any; shape.len()];
+            assert!(view.expect::<T>(&any).unwrap().is_empty());
+        }
+        let name = CString::new("empty").unwrap();
+        let storage = [0u64; 2];
+        let odd = unsafe { (storage.as_ptr() as *const u8).add(1) };
+        for data in [std::ptr::null(), odd] {
+            for shape in [&[0i64, 5][..], &[3, 0], &[0]] {
+                check::<u8>(&name, shape, data);
+                check::<f32>(&name, shape, data);
+                check::<f64>(&name, shape, data);
+                check::<i32>(&name, shape, data);
+                check::<i64>(&name, shape, data);
+            }
+        }
+    }
+
     #[test]
     fn from_slice_checks_the_element_count() {
         let data = [1.0f32; 6];
@@ -475,6 +513,24 @@ mod tests {
         assert_eq!(
             TensorView::from_slice("a\0b", &[6], &data).unwrap_err(),
             TensorProblem::NameHasNul
+        );
+    }
+
+    /// Found by the tensor_view fuzz target (tests/fuzz/regressions/tensor_view/): an element
+    /// count that fits usize but whose byte size does not overflowed computing the message.
+    #[test]
+    fn from_slice_reports_a_byte_size_overflow_as_such() {
+        let data = [0.0f32; 2];
+        let huge = usize::MAX / 2;
+        assert_eq!(
+            TensorView::from_slice("a", &[huge], &data).unwrap_err(),
+            TensorProblem::SizeOverflow(Shape::new(&[huge]).unwrap())
+        );
+        let bytes = [0u8; 3];
+        let err = TensorView::from_slice("b", &[huge], &bytes).unwrap_err();
+        assert!(
+            err.to_string().contains("needs 9223372036854775807 bytes"),
+            "{err}"
         );
     }
 
