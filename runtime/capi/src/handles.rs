@@ -60,7 +60,18 @@ pub(crate) fn navigator(key: usize, what: &str) -> CallResult<Arc<Navigator>> {
 
 /// Removes the handle; the navigator itself lives on while episodes hold it.
 pub(crate) fn remove_navigator(key: usize) -> Option<Arc<Navigator>> {
-    lock(&NAVIGATORS).remove(&key)
+    let mut registry = lock(&NAVIGATORS);
+    let nav = registry.remove(&key);
+    release_if_empty(&mut registry);
+    nav
+}
+
+/// An emptied BTreeMap keeps its root node; dropping it leaves nothing of the library's allocated
+/// once every handle is freed, so leak checkers see only what is still in use.
+fn release_if_empty<V>(registry: &mut BTreeMap<usize, V>) {
+    if registry.is_empty() {
+        *registry = BTreeMap::new();
+    }
 }
 
 pub(crate) fn register_episode(cell: Arc<EpisodeCell>) -> usize {
@@ -127,6 +138,7 @@ pub(crate) fn free_episode(key: usize) -> FreeOutcome {
         Err(TryLockError::Poisoned(poisoned)) => poisoned.into_inner().freed = true,
     }
     registry.remove(&key);
+    release_if_empty(&mut registry);
     drop(registry);
     // The episode is dropped here, outside the registry lock, unless a caller that looked it up
     // before the removal still holds it; it then goes when that caller returns.

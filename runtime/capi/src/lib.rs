@@ -259,6 +259,9 @@ unsafe fn step_impl(
         None => None,
     };
     let pose = types::read_plain(pose, "pose")?;
+    // Checked here although the core checks it too: the core forgets a pending question once a
+    // step gets past its own argument checks, and this keeps bad poses before that point.
+    aeronav_core::navigator::Pose::from(pose).check("pose")?;
     types::check_out_ptr(out, "out")?;
     let size = std::ptr::read(std::ptr::addr_of!((*out).struct_size)) as usize;
     if size < DECISION_V1_SIZE {
@@ -277,7 +280,10 @@ unsafe fn step_impl(
             pose: pose.into(),
             landmark_map,
         };
-        let decision = slot.episode.step(&obs)?;
+        let decision = slot.episode.step(&obs).inspect_err(|_| {
+            // A failed re-decision has consumed the question in the core: nothing to answer now.
+            slot.awaiting_answer = false;
+        })?;
         out.write(fill_decision(slot, &decision));
         Ok(())
     })
