@@ -35,14 +35,15 @@ pub const AERONAV_ABI_VERSION: u32 = 1;
 /// The library's version ("0.1.0"). Ownership: a static string, never freed. Errors: none.
 #[no_mangle]
 pub extern "C" fn aeronav_version() -> *const c_char {
-    concat!(env!("CARGO_PKG_VERSION"), "\0").as_ptr().cast()
+    const VERSION: &str = concat!(env!("CARGO_PKG_VERSION"), "\0");
+    guard_value(c"".as_ptr(), || VERSION.as_ptr().cast())
 }
 
 /// The C ABI version the library implements (AERONAV_ABI_VERSION of the header it was built
 /// with); compare it with the header's at start-up. Errors: none.
 #[no_mangle]
 pub extern "C" fn aeronav_abi_version() -> u32 {
-    AERONAV_ABI_VERSION
+    guard_value(AERONAV_ABI_VERSION, || AERONAV_ABI_VERSION)
 }
 
 /// The message of the last failed call on this thread ("" after a call that succeeded), naming
