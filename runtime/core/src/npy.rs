@@ -77,13 +77,19 @@ pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
         .map(|s| s.parse::<usize>())
         .collect::<std::result::Result<_, _>>()
         .map_err(|_| bad(path, "integer dimensions", shape_text))?;
-    let count: usize = shape.iter().product();
+    // Checked: a wrapped product would accept a huge shape over a few (or no) data bytes.
+    let too_big = || bad(path, "a shape whose byte size fits in memory", shape_text);
+    let count = shape
+        .iter()
+        .try_fold(1usize, |acc, &d| acc.checked_mul(d))
+        .ok_or_else(too_big)?;
     let body = &bytes[start + header_len..];
     let take = |size: usize| -> Result<&[u8]> {
-        body.get(..count * size).ok_or_else(|| {
+        let needed = count.checked_mul(size).ok_or_else(too_big)?;
+        body.get(..needed).ok_or_else(|| {
             bad(
                 path,
-                &format!("{} data bytes", count * size),
+                &format!("{needed} data bytes"),
                 format!("{}", body.len()),
             )
         })
@@ -145,6 +151,24 @@ mod tests {
         let a = parse_npy(Path::new("b.npy"), &npy("<i8", "(2,)", &body)).unwrap();
         assert_eq!(a.shape, vec![2]);
         assert_eq!(a.data, NpyData::I64(vec![7, -3]));
+    }
+
+    /// Found by the npy fuzz target (tests/fuzz/regressions/npy/): the element count and byte
+    /// size were unchecked products, so a huge shape wrapped to a small count and was accepted.
+    #[test]
+    fn rejects_shapes_whose_size_overflows() {
+        for (descr, shape) in [
+            ("|u1", "(4294967296, 4294967296)"),
+            ("<i8", "(6148914691236517205, 3)"),
+            ("<f4", "(4611686018427387904,)"),
+        ] {
+            let err = parse_npy(Path::new("d.npy"), &npy(descr, shape, &[])).unwrap_err();
+            let text = err.to_string();
+            assert!(
+                text.contains("d.npy") && text.contains("fits in memory"),
+                "{descr} {shape}: {text}"
+            );
+        }
     }
 
     #[test]
