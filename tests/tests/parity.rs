@@ -5,23 +5,9 @@
 use std::path::Path;
 
 use aeronav_core::bundle::{Bundle, LoadOptions};
-use aeronav_core::npy::{read_npy, NpyData};
+use aeronav_core::npy::read_npy;
 use aeronav_core::{Tensor, TensorData};
 use aeronav_tests::{default_bundle, run_python, tiny_bundle};
-
-fn to_tensor(a: aeronav_core::npy::NpyArray) -> Tensor {
-    let data = match a.data {
-        NpyData::F32(v) => TensorData::F32(v),
-        NpyData::I64(v) => TensorData::I64(v),
-        NpyData::I32(v) => TensorData::I32(v),
-        NpyData::U8(v) => TensorData::U8(v),
-        NpyData::Bool(v) => TensorData::Bool(v),
-    };
-    Tensor {
-        shape: a.shape,
-        data,
-    }
-}
 
 fn check_bundle(bundle_dir: &Path) {
     let tmp = tempfile::tempdir().unwrap();
@@ -64,7 +50,7 @@ fn check_bundle(bundle_dir: &Path) {
         let load = |e: &serde_json::Value| {
             (
                 e["name"].as_str().unwrap().to_string(),
-                to_tensor(read_npy(&folder.join(e["file"].as_str().unwrap())).unwrap()),
+                read_npy(&folder.join(e["file"].as_str().unwrap())).unwrap(),
             )
         };
         let inputs: Vec<(String, Tensor)> = index["inputs"]

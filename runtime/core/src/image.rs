@@ -29,7 +29,13 @@ impl<'a> ImageView<'a> {
         if width == 0 || height == 0 {
             return Err(bad("a non-empty image".into(), format!("{width}×{height}")));
         }
-        if stride < width * 3 {
+        let row = width.checked_mul(3).ok_or_else(|| {
+            bad(
+                "a width whose row fits in memory".into(),
+                format!("width {width}"),
+            )
+        })?;
+        if stride < row {
             return Err(bad(
                 format!(
                     "a row stride of at least {} bytes (3 × width {width})",
@@ -38,7 +44,15 @@ impl<'a> ImageView<'a> {
                 format!("stride {stride}"),
             ));
         }
-        let need = stride * (height - 1) + width * 3;
+        let need = stride
+            .checked_mul(height - 1)
+            .and_then(|n| n.checked_add(row))
+            .ok_or_else(|| {
+                bad(
+                    "an image geometry whose size fits in memory".into(),
+                    format!("{width}×{height} with stride {stride}"),
+                )
+            })?;
         if data.len() < need {
             return Err(bad(
                 format!("at least {need} bytes for {width}×{height} RGB8 with stride {stride}"),
@@ -126,6 +140,14 @@ mod tests {
         );
         let e = ImageView::new(4, 2, 10, &data).unwrap_err().to_string();
         assert!(e.contains("stride of at least 12"), "{e}");
+        let e = ImageView::new(usize::MAX / 2, 3, usize::MAX, &data)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fits in memory"), "{e}");
+        let e = ImageView::new(4, usize::MAX / 8, usize::MAX / 8, &data)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("fits in memory"), "{e}");
     }
 
     #[test]

@@ -4,21 +4,7 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
-
-#[derive(Debug, Clone, PartialEq)]
-pub enum NpyData {
-    F32(Vec<f32>),
-    I64(Vec<i64>),
-    I32(Vec<i32>),
-    U8(Vec<u8>),
-    Bool(Vec<bool>),
-}
-
-#[derive(Debug, Clone, PartialEq)]
-pub struct NpyArray {
-    pub shape: Vec<usize>,
-    pub data: NpyData,
-}
+use crate::tensor::{Tensor, TensorData};
 
 fn bad(path: &Path, expected: &str, found: impl Into<String>) -> Error {
     Error::InvalidInput {
@@ -28,12 +14,12 @@ fn bad(path: &Path, expected: &str, found: impl Into<String>) -> Error {
     }
 }
 
-pub fn read_npy(path: &Path) -> Result<NpyArray> {
+pub fn read_npy(path: &Path) -> Result<Tensor> {
     let bytes = std::fs::read(path).map_err(|e| Error::io(path, "cannot read npy file", e))?;
     parse_npy(path, &bytes)
 }
 
-pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
+pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<Tensor> {
     if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
         return Err(bad(path, "the NumPy magic \\x93NUMPY", "other bytes"));
     }
@@ -95,29 +81,29 @@ pub fn parse_npy(path: &Path, bytes: &[u8]) -> Result<NpyArray> {
         })
     };
     let data = match descr {
-        "<f4" => NpyData::F32(
+        "<f4" => TensorData::F32(
             take(4)?
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
                 .collect(),
         ),
-        "<i8" => NpyData::I64(
+        "<i8" => TensorData::I64(
             take(8)?
                 .chunks_exact(8)
                 .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
                 .collect(),
         ),
-        "<i4" => NpyData::I32(
+        "<i4" => TensorData::I32(
             take(4)?
                 .chunks_exact(4)
                 .map(|c| i32::from_le_bytes(c.try_into().unwrap()))
                 .collect(),
         ),
-        "|u1" => NpyData::U8(take(1)?.to_vec()),
-        "|b1" => NpyData::Bool(take(1)?.iter().map(|b| *b != 0).collect()),
+        "|u1" => TensorData::U8(take(1)?.to_vec()),
+        "|b1" => TensorData::Bool(take(1)?.iter().map(|b| *b != 0).collect()),
         other => return Err(bad(path, "dtype <f4, <i8, <i4, |u1 or |b1", other)),
     };
-    Ok(NpyArray { shape, data })
+    Ok(Tensor { shape, data })
 }
 
 #[cfg(test)]
@@ -146,11 +132,11 @@ mod tests {
             .collect();
         let a = parse_npy(Path::new("a.npy"), &npy("<f4", "(2, 2)", &body)).unwrap();
         assert_eq!(a.shape, vec![2, 2]);
-        assert_eq!(a.data, NpyData::F32(vec![1.5, -2.0, 0.25, 8.0]));
+        assert_eq!(a.data, TensorData::F32(vec![1.5, -2.0, 0.25, 8.0]));
         let body: Vec<u8> = [7i64, -3].iter().flat_map(|v| v.to_le_bytes()).collect();
         let a = parse_npy(Path::new("b.npy"), &npy("<i8", "(2,)", &body)).unwrap();
         assert_eq!(a.shape, vec![2]);
-        assert_eq!(a.data, NpyData::I64(vec![7, -3]));
+        assert_eq!(a.data, TensorData::I64(vec![7, -3]));
     }
 
     /// Found by the npy fuzz target (tests/fuzz/regressions/npy/): the element count and byte

@@ -8,8 +8,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use arbitrary::{Arbitrary, Unstructured};
-
 /// `aeronav_core::manifest::Manifest::parse`.
 pub fn check_manifest(data: &[u8]) {
     use aeronav_core::manifest::Manifest;
@@ -144,39 +142,42 @@ fn check_line_error(e: &aeronav_world::WorldError, lines: usize) {
     }
 }
 
-/// A vocabulary, a parse mode and inputs for the action-grouping plugin's parser and coder.
-#[derive(Debug, Arbitrary)]
-pub struct ActionTokenInput {
-    /// (primitive other than STOP, repeat); filtered as `GroupingConfig::from_json` does.
-    composites: Vec<(u8, u8)>,
-    fallback: u8,
-    text: String,
-    primitives: Vec<u8>,
-}
-
 /// `aeronav_action_grouping::vocab::Vocabulary::{parse, compress, expand, render}`.
+///
+/// Input layout (easy to write seeds for): byte 0 picks the fallback token, byte 1 the number of
+/// composites k (mod 13), then k (primitive, repeat) byte pairs, then the decoded text up to a NUL
+/// byte (invalid UTF-8 is replaced), then one byte per primitive of the sequence to compress.
 pub fn check_action_tokens(data: &[u8]) {
     use aeronav_action_grouping::vocab::{OnInvalid, Primitive, Vocabulary};
-    let Ok(input) = ActionTokenInput::arbitrary_take_rest(Unstructured::new(data)) else {
-        return;
-    };
-    // The configuration rules of from_json: FORWARD..DOWN, repeat 2..=64, no pair twice.
+    let (&fallback, rest) = data.split_first().unwrap_or((&0, &[]));
+    let (&count, mut rest) = rest.split_first().unwrap_or((&0, &[]));
+    // The configuration rules of GroupingConfig::from_json: FORWARD..DOWN, repeat 2..=64, no
+    // pair twice.
     let mut composites: Vec<(Primitive, u32)> = Vec::new();
-    for &(p, r) in input.composites.iter().take(12) {
-        let primitive = Primitive::ALL[1 + p as usize % 5];
-        let repeat = 2 + r as u32 % 63;
-        if !composites.contains(&(primitive, repeat)) {
-            composites.push((primitive, repeat));
+    for _ in 0..count % 13 {
+        let [p, r, ref tail @ ..] = *rest else { break };
+        rest = tail;
+        let pair = (Primitive::ALL[1 + p as usize % 5], 2 + r as u32 % 63);
+        if !composites.contains(&pair) {
+            composites.push(pair);
         }
     }
+    let (text, primitive_bytes) = match rest.iter().position(|&b| b == 0) {
+        Some(nul) => (&rest[..nul], &rest[nul + 1..]),
+        None => (rest, &[][..]),
+    };
+    let text = String::from_utf8_lossy(text);
     let vocab = Vocabulary::new(&composites);
-    let fallback = input.fallback as usize % vocab.len();
+    let fallback = fallback as usize % vocab.len();
 
-    let strict = vocab.parse(&input.text, OnInvalid::Error, fallback);
+    let strict = vocab.parse(&text, OnInvalid::Error, fallback);
     let repair = vocab
-        .parse(&input.text, OnInvalid::Repair, fallback)
+        .parse(&text, OnInvalid::Repair, fallback)
         .expect("repair mode never fails");
-    assert!(!repair.tokens.is_empty(), "repair yields at least one token");
+    assert!(
+        !repair.tokens.is_empty(),
+        "repair yields at least one token"
+    );
     assert!(repair.tokens.iter().all(|&t| t < vocab.len()));
     match &strict {
         Ok(parsed) => {
@@ -187,7 +188,7 @@ pub fn check_action_tokens(data: &[u8]) {
                 (&repair.tokens, repair.repaired),
                 (&parsed.tokens, false),
                 "strict and repair disagree on {:?}",
-                input.text
+                text
             );
         }
         Err(e) => assert!(
@@ -204,8 +205,7 @@ pub fn check_action_tokens(data: &[u8]) {
     assert_eq!(back.tokens, repair.tokens);
 
     // expand(compress(p)) == p, and grouping never needs more tokens than primitives.
-    let primitives: Vec<Primitive> = input
-        .primitives
+    let primitives: Vec<Primitive> = primitive_bytes
         .iter()
         .map(|&b| Primitive::ALL[b as usize % 6])
         .collect();
@@ -224,102 +224,125 @@ pub fn check_action_tokens(data: &[u8]) {
 
 /// `aeronav_core::npy::parse_npy`.
 pub fn check_npy(data: &[u8]) {
-    use aeronav_core::npy::{parse_npy, NpyData};
+    use aeronav_core::npy::parse_npy;
     match parse_npy(Path::new("fuzz.npy"), data) {
         Ok(array) => {
-            let count = match &array.data {
-                NpyData::F32(v) => v.len(),
-                NpyData::I64(v) => v.len(),
-                NpyData::I32(v) => v.len(),
-                NpyData::U8(v) => v.len(),
-                NpyData::Bool(v) => v.len(),
-            };
             let product = array
                 .shape
                 .iter()
                 .try_fold(1usize, |acc, &d| acc.checked_mul(d));
             assert_eq!(
                 product,
-                Some(count),
-                "shape {:?} does not match the {count} elements read",
-                array.shape
+                Some(array.len()),
+                "shape {:?} does not match the {} elements read",
+                array.shape,
+                array.len()
             );
         }
         Err(e) => {
             let message = e.to_string();
-            assert!(message.contains("fuzz.npy"), "the error does not name the file: {message}");
+            assert!(
+                message.contains("fuzz.npy"),
+                "the error does not name the file: {message}"
+            );
         }
     }
 }
 
-/// A raw `aeronav_tensor` as an untrusted plugin could fill it, over a buffer the fuzzer also
-/// controls.
-#[derive(Debug, Arbitrary)]
-pub struct TensorViewInput {
-    name: Vec<u8>,
-    dtype: u32,
-    ndim: u32,
-    shape: [i64; 8],
-    /// Offset of the data pointer into the buffer (misaligned pointers included).
-    offset: u8,
-    /// byte_len; kept within the buffer (the ABI's safety contract), see `check_tensor_view`.
-    byte_len: u64,
-    null_data: bool,
-    null_shape: bool,
-    /// `from_slice`: the host's constructor for its own inputs.
-    slice_shape: Vec<usize>,
-    buffer: Vec<u8>,
+/// Reads bytes from the front of a fuzzer input; past the end it reads zeros.
+struct Reader<'a>(&'a [u8]);
+
+impl<'a> Reader<'a> {
+    fn byte(&mut self) -> u8 {
+        let (&b, rest) = self.0.split_first().unwrap_or((&0, &[]));
+        self.0 = rest;
+        b
+    }
+
+    fn u64(&mut self) -> u64 {
+        u64::from_le_bytes(std::array::from_fn(|_| self.byte()))
+    }
+
+    /// An extent: one byte below 0x80 is itself (small shapes are easy to reach); any other byte
+    /// is followed by the full 8-byte little-endian value (negative and huge extents).
+    fn extent(&mut self) -> i64 {
+        match self.byte() {
+            b if b < 0x80 => b as i64,
+            _ => self.u64() as i64,
+        }
+    }
+
+    fn until_nul(&mut self) -> &'a [u8] {
+        let end = self.0.iter().position(|&b| b == 0).unwrap_or(self.0.len());
+        let (head, tail) = self.0.split_at(end);
+        self.0 = tail.get(1..).unwrap_or(&[]);
+        head
+    }
 }
 
-/// `aeronav_plugin_abi::TensorView::{from_raw, from_slice, as_slice, expect}`.
+/// `aeronav_plugin_abi::TensorView::{from_raw, from_slice, as_slice, expect}`: a raw
+/// `aeronav_tensor` as an untrusted plugin could fill it, over a buffer the fuzzer also controls.
+///
+/// Input layout: dtype code, ndim, flags (bit 0: null data pointer, bit 1: null shape pointer),
+/// data offset into the buffer (misaligned pointers included), byte_len (8 bytes LE), min(ndim, 8)
+/// extents (see `Reader::extent`), the name up to a NUL byte, the number of extents of a
+/// `from_slice` shape (mod 10) and those extents, then the data buffer.
 pub fn check_tensor_view(data: &[u8]) {
     use aeronav_plugin_abi::{ffi, DType, Dim, TensorView, MAX_NDIM};
-    let Ok(input) = TensorViewInput::arbitrary_take_rest(Unstructured::new(data)) else {
-        return;
-    };
-    assert!(MAX_NDIM <= input.shape.len());
+    let mut r = Reader(data);
+    let dtype = r.byte() as u32;
+    let ndim = r.byte() as u32;
+    let flags = r.byte();
+    let (null_data, null_shape) = (flags & 1 != 0, flags & 2 != 0);
+    let offset = r.byte() as usize;
+    let claimed_len = r.u64();
+    let mut shape = [0i64; MAX_NDIM];
+    for slot in shape.iter_mut().take(ndim as usize) {
+        *slot = r.extent();
+    }
+    let mut name = r.until_nul().to_vec();
+    let slice_ndim = r.byte() % 10;
+    let slice_shape: Vec<usize> = (0..slice_ndim).map(|_| r.extent() as usize).collect();
+    let buffer = r.0;
+
     // The buffer is copied into u64 storage so that offset 0 is 8-aligned and every other
     // alignment can be reached through `offset`.
-    let mut storage = vec![0u64; input.buffer.len().div_ceil(8) + 1];
+    let mut storage = vec![0u64; buffer.len().div_ceil(8) + 1];
+    // SAFETY: u64 storage viewed as bytes; every bit pattern is valid for both.
     let bytes: &mut [u8] = unsafe {
         std::slice::from_raw_parts_mut(storage.as_mut_ptr() as *mut u8, storage.len() * 8)
     };
-    bytes[..input.buffer.len()].copy_from_slice(&input.buffer);
-    let offset = (input.offset as usize).min(bytes.len());
+    bytes[..buffer.len()].copy_from_slice(buffer);
+    let offset = offset.min(bytes.len());
     let available = (bytes.len() - offset) as u64;
     // The safety contract of from_raw: the pointers are valid for what the fields claim. Lengths
-    // past the buffer are therefore either clamped into it or kept only when no data pointer is
+    // past the buffer are therefore clamped into it, or kept as they are when no data pointer is
     // passed (a null pointer with a non-zero length must be rejected, not read).
-    let byte_len = if input.null_data {
-        input.byte_len
+    let byte_len = if null_data {
+        claimed_len
     } else {
-        input.byte_len % (available + 1)
+        claimed_len % (available + 1)
     };
-    let mut name = input.name.clone();
-    name.retain(|&b| b != 0);
     name.push(0);
     let raw = ffi::Tensor {
         name: name.as_ptr() as *const std::ffi::c_char,
-        dtype: input.dtype % 8,
-        ndim: if input.ndim % 4 == 0 {
-            input.ndim
-        } else {
-            input.ndim % (MAX_NDIM as u32 + 1)
-        },
-        shape: if input.null_shape {
+        dtype,
+        ndim,
+        shape: if null_shape {
             std::ptr::null()
         } else {
-            input.shape.as_ptr()
+            shape.as_ptr()
         },
-        data: if input.null_data {
+        data: if null_data {
             std::ptr::null()
         } else {
             bytes[offset..].as_ptr() as *const std::ffi::c_void
         },
         byte_len,
     };
-    // SAFETY: name is NUL-terminated; shape holds 8 ≥ MAX_NDIM extents (from_raw reads at most
-    // MAX_NDIM); data, when non-null, is valid for byte_len bytes by construction above.
+    // SAFETY: name is NUL-terminated; shape holds MAX_NDIM extents and from_raw reads at most
+    // that many (it rejects a larger ndim first); data, when non-null, is valid for byte_len
+    // bytes by construction above.
     match unsafe { TensorView::from_raw(&raw) } {
         Ok(view) => {
             assert_eq!(view.bytes().len() as u64, raw.byte_len);
@@ -339,13 +362,38 @@ pub fn check_tensor_view(data: &[u8]) {
                 view.as_slice::<i64>().map(|s| s.len()).ok(),
             ];
             let ok: Vec<usize> = typed.iter().flatten().copied().collect();
-            assert_eq!(ok, vec![count], "typed views of a {} tensor", view.describe());
+            assert_eq!(
+                ok,
+                vec![count],
+                "typed views of a {} tensor",
+                view.describe()
+            );
             let sum: f64 = match view.dtype {
-                DType::U8 => view.expect::<u8>(&any).unwrap().iter().map(|&v| v as f64).sum(),
-                DType::F32 => view.expect::<f32>(&any).unwrap().iter().map(|&v| v as f64).sum(),
+                DType::U8 => view
+                    .expect::<u8>(&any)
+                    .unwrap()
+                    .iter()
+                    .map(|&v| v as f64)
+                    .sum(),
+                DType::F32 => view
+                    .expect::<f32>(&any)
+                    .unwrap()
+                    .iter()
+                    .map(|&v| v as f64)
+                    .sum(),
                 DType::F64 => view.expect::<f64>(&any).unwrap().iter().sum(),
-                DType::I32 => view.expect::<i32>(&any).unwrap().iter().map(|&v| v as f64).sum(),
-                DType::I64 => view.expect::<i64>(&any).unwrap().iter().map(|&v| v as f64).sum(),
+                DType::I32 => view
+                    .expect::<i32>(&any)
+                    .unwrap()
+                    .iter()
+                    .map(|&v| v as f64)
+                    .sum(),
+                DType::I64 => view
+                    .expect::<i64>(&any)
+                    .unwrap()
+                    .iter()
+                    .map(|&v| v as f64)
+                    .sum(),
             };
             std::hint::black_box(sum);
         }
@@ -355,16 +403,16 @@ pub fn check_tensor_view(data: &[u8]) {
     }
 
     // from_slice on the host side: any shape against any slice length.
-    let floats: Vec<f32> = input
-        .buffer
+    let floats: Vec<f32> = buffer
         .chunks_exact(4)
         .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
         .collect();
-    let name = String::from_utf8_lossy(&input.name).into_owned();
-    match TensorView::from_slice::<f32>(&name, &input.slice_shape, &floats) {
+    name.pop();
+    let name = String::from_utf8_lossy(&name).into_owned();
+    match TensorView::from_slice::<f32>(&name, &slice_shape, &floats) {
         Ok(view) => {
             assert_eq!(view.element_count(), floats.len());
-            assert_eq!(view.shape.dims(), &input.slice_shape[..]);
+            assert_eq!(view.shape.dims(), &slice_shape[..]);
             assert_eq!(view.as_slice::<f32>().unwrap().len(), floats.len());
         }
         Err(problem) => {

@@ -81,17 +81,7 @@ impl Shared {
             .as_ref()
             .and_then(|g| g.question_prompt.clone())
             .unwrap_or_else(|| DEFAULT_QUESTION_PROMPT.to_string());
-        let projector = bundle.graph("projector")?;
-        let model_dim = match projector.spec.outputs.first().and_then(|t| t.shape.last()) {
-            Some(crate::manifest::Dim::Fixed(n)) if *n > 0 => *n as usize,
-            other => {
-                return Err(Error::Role {
-                    bundle: bundle.bundle.dir.clone(),
-                    role: "projector".into(),
-                    message: format!("expected a fixed model width on the last axis of `embeddings`, found {other:?}"),
-                })
-            }
-        };
+        let model_dim = super::model_dim(bundle)?;
         Ok(Shared {
             text: TextEncoder::new(bundle)?,
             generator,
@@ -532,6 +522,7 @@ mod tests {
     fn grids_accept_a_class_token() {
         assert_eq!(cells_per_side(49).unwrap(), 7);
         assert_eq!(cells_per_side(257).unwrap(), 16);
-        assert!(cells_per_side(50).is_err());
+        assert_eq!(cells_per_side(50).unwrap(), 7);
+        assert!(cells_per_side(51).is_err());
     }
 }

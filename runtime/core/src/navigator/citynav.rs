@@ -89,17 +89,7 @@ impl Shared {
                 ),
             });
         }
-        let projector = bundle.graph("projector")?;
-        let model_dim = match projector.spec.outputs.first().and_then(|t| t.shape.last()) {
-            Some(crate::manifest::Dim::Fixed(n)) if *n > 0 => *n as usize,
-            other => {
-                return Err(Error::Role {
-                    bundle: bundle.bundle.dir.clone(),
-                    role: "projector".into(),
-                    message: format!("expected a fixed model width, found {other:?}"),
-                })
-            }
-        };
+        let model_dim = super::model_dim(bundle)?;
         Ok(Shared {
             text: TextEncoder::new(bundle)?,
             policy,

@@ -309,8 +309,24 @@ impl Navigator {
             },
             step: 0,
             pending_question: None,
+            answered: false,
             finished: false,
         })
+    }
+}
+
+/// The width of the fused token space: the projector's output width.
+pub(crate) fn model_dim(bundle: &LoadedBundle) -> Result<usize> {
+    let projector = bundle.graph("projector")?;
+    match projector.spec.outputs.first().and_then(|t| t.shape.last()) {
+        Some(crate::manifest::Dim::Fixed(n)) if *n > 0 => Ok(*n as usize),
+        other => Err(Error::Role {
+            bundle: bundle.bundle.dir.clone(),
+            role: "projector".into(),
+            message: format!(
+                "expected a fixed model width on the last axis of `embeddings`, found {other:?}"
+            ),
+        }),
     }
 }
 
@@ -325,7 +341,10 @@ pub struct Episode {
     state: State,
     record: EpisodeRecord,
     step: usize,
+    /// The question of the last ASK, until the step decides again.
     pending_question: Option<String>,
+    /// Whether that question has been answered (one answer per question).
+    answered: bool,
     finished: bool,
 }
 
@@ -352,7 +371,7 @@ impl Episode {
         }
         obs.pose.check("pose")?;
         let started = Instant::now();
-        let redecide = self.pending_question.take().is_some();
+        let redecide = self.pending_question.is_some();
         let nav = Arc::clone(&self.navigator);
         let mut decision = match (&mut self.state, &nav.shared) {
             (State::AerialVla(s), Shared::AerialVla(sh)) => {
@@ -362,6 +381,10 @@ impl Episode {
             _ => unreachable!("episode state matches its navigator's pipeline"),
         };
         decision.timings.total_ms = started.elapsed().as_secs_f64() * 1e3;
+        // Only a step that succeeded consumes the pending question: after a failure the host can
+        // still answer it and decide again.
+        self.pending_question = None;
+        self.answered = false;
         self.record.steps.push(StepRecord {
             step: self.step,
             pose: obs.pose,
@@ -384,14 +407,25 @@ impl Episode {
                 found: "no question pending".into(),
             });
         };
+        if self.answered {
+            return Err(Error::InvalidInput {
+                what: "episode answer".into(),
+                expected: "one answer per question".into(),
+                found: "a second answer to the same question".into(),
+            });
+        }
         self.record.dialogue.turns.push(crate::dialogue::Turn {
             question,
             answer: answer.to_string(),
             step: self.step,
         });
-        // Keeps the step "pending re-decision": the next `step` call decides again.
-        self.pending_question = Some(String::new());
+        self.answered = true;
         Ok(())
+    }
+
+    /// The question of the last ASK while the step has not decided again.
+    pub fn pending_question(&self) -> Option<&str> {
+        self.pending_question.as_deref()
     }
 
     pub fn dialogue(&self) -> &Dialogue {
