@@ -18,4 +18,4 @@ echo "== parity of the default bundle against independent references (numpy GGUF
 "$py" models/builder/parity/run_all.py --bundle models/default --cache "$cache"
 
 echo "== cargo test (release)" >&2
-cargo test --release --workspace
+cargo test --release --workspace --no-fail-fast
