@@ -1,6 +1,7 @@
 //! `aeronav`: the command-line front end. Each subcommand is a thin layer over a library crate; this
 //! file only parses arguments, calls the library and turns errors into messages and exit codes.
 
+mod bench_cmd;
 mod bundle_cmd;
 mod generate_cmd;
 mod plugins_cmd;
@@ -33,6 +34,8 @@ enum Command {
     Run(run_cmd::RunArgs),
     /// Run many episodes of a split and print the papers' tables; `eval merge` joins shards.
     Eval(run_cmd::EvalArgs),
+    /// Benchmark both pipelines by stage, generation, cold start and memory against the Python reference.
+    Bench(bench_cmd::BenchArgs),
     /// Check or describe a model bundle.
     #[command(subcommand)]
     Bundle(bundle_cmd::BundleCommand),
@@ -63,6 +66,7 @@ enum PluginsCommand {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Bench(args) => bench_cmd::run(args, cli.ort_lib.as_deref()),
         Command::Run(args) => run_cmd::run(args, cli.ort_lib.as_deref()),
         Command::Eval(args) => run_cmd::eval(args, cli.ort_lib.as_deref()),
         Command::Bundle(cmd) => bundle_cmd::run(cmd, cli.ort_lib.as_deref()),
