@@ -18,4 +18,14 @@ echo "== parity of the default bundle against independent references (numpy GGUF
 "$py" models/builder/parity/run_all.py --bundle models/default --cache "$cache"
 
 echo "== cargo test (release)" >&2
-cargo test --release --workspace --no-fail-fast
+log=$(mktemp)
+set +e
+cargo test --release --workspace --no-fail-fast 2>&1 | tee "$log"
+status=${PIPESTATUS[0]}
+set -e
+# One closing line for the whole run (cargo prints one per test binary, the last often of a target
+# with no tests).
+awk '/^test result:/ { for (i = 1; i <= NF; i++) { if ($(i+1) ~ /^passed;/) p += $i; if ($(i+1) ~ /^failed;/) f += $i } }
+     END { printf "tests: %d passed, %d failed\n", p, f }' "$log"
+rm -f "$log"
+exit "$status"
