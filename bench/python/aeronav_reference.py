@@ -36,6 +36,9 @@ import onnxruntime as ort  # noqa: E402
 F32 = np.float32
 TARGET_TOLERANCE = 1e-3
 DEFAULT_INTRA_THREADS = 2
+# ONNX Runtime's default, as aeronav's sessions have it (runtime/core/src/bundle.rs, open_session);
+# `--spinning 0` sets session.intra_op.allow_spinning = 0 for experiments.
+INTRA_OP_SPINNING = "1"
 
 
 # ----------------------------------------------------------------------------------------------
@@ -77,6 +80,7 @@ class Bundle:
         so.inter_op_num_threads = 1
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.graph_optimization_level = LEVELS[spec.get("optimization_level") or "all"]
+        so.add_session_config_entry("session.intra_op.allow_spinning", INTRA_OP_SPINNING)
         path = os.path.join(self.dir, spec["file"])
         return ort.InferenceSession(path, so, providers=["CPUExecutionProvider"]), spec
 
@@ -215,7 +219,10 @@ def resize_and_pad(width, height, tw, th):
 
 
 def render_fit(region, fit, tw, th, filt):
-    """Renders a (tw × th) target where `region` lands scaled to fit's size at its offset."""
+    """Renders a (tw × th) target where `region` lands scaled to fit's size at its offset.
+
+    Separable: each source row that is sampled is interpolated along x once (in float64, the
+    same products and sums as a per-pixel bilinear blend), then output rows mix two of them."""
     rows, cols = region.shape[:2]
     new_w, new_h, off_u, off_v = fit
     su, sv = new_w / cols, new_h / rows
@@ -224,10 +231,15 @@ def render_fit(region, fit, tw, th, filt):
     v = (np.arange(new_h) + 0.5) / sv
     x0, x1, fx = taps(u, cols, filt)
     y0, y1, fy = taps(v, rows, filt)
-    r0, r1 = region[y0], region[y1]
-    fx, fy = fx[None, :, None], fy[:, None, None]
-    out[off_v : off_v + new_h, off_u : off_u + new_w] = blend(
-        r0[:, x0], r0[:, x1], r1[:, x0], r1[:, x1], fx, fy
+    used, inverse = np.unique(np.concatenate([y0, y1]), return_inverse=True)
+    src = region[used]
+    fxc = fx[None, :, None]
+    horiz = src[:, x0] * (1.0 - fxc) + src[:, x1] * fxc
+    top, bottom = horiz[inverse[:new_h]], horiz[inverse[new_h:]]
+    fyc = fy[:, None, None]
+    value = top * (1.0 - fyc) + bottom * fyc
+    out[off_v : off_v + new_h, off_u : off_u + new_w] = np.clip(value + 0.5, 0.0, 255.0).astype(
+        np.uint8
     )
     return out, su, sv
 
@@ -1046,6 +1058,7 @@ def cmd_peak(args):
 
 
 def main(argv=None):
+    global INTRA_OP_SPINNING
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("replay")
@@ -1064,7 +1077,11 @@ def main(argv=None):
     k = sub.add_parser("peak")
     k.add_argument("--n", type=int, default=1024)
     k.add_argument("--reps", type=int, default=20)
+    for sp in (r, c):
+        sp.add_argument("--spinning", choices=["0", "1"], default=INTRA_OP_SPINNING,
+                        help="session.intra_op.allow_spinning (1 = ONNX Runtime's default, as aeronav)")
     args = p.parse_args(argv)
+    INTRA_OP_SPINNING = getattr(args, "spinning", INTRA_OP_SPINNING)
     return {"replay": cmd_replay, "cold": cmd_cold, "flops": cmd_flops, "peak": cmd_peak}[args.cmd](args)
 
 
