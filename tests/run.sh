@@ -17,6 +17,9 @@ cargo clippy --release --workspace --all-targets --quiet -- -D warnings
 echo "== parity of the default bundle against independent references (numpy GGUF forward, fp32 MiniLM)" >&2
 "$py" models/builder/parity/run_all.py --bundle models/default --cache "$cache"
 
+echo "== fuzzing, bounded (15 s per target; the long run is bash tests/fuzz.sh --seconds 600)" >&2
+bash tests/fuzz.sh --seconds 15
+
 echo "== cargo test (release)" >&2
 log=$(mktemp)
 set +e

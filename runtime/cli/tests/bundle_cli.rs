@@ -320,6 +320,30 @@ fn too_old_onnx_runtime_library_is_refused_with_its_version() {
 }
 
 #[test]
+fn preprocessing_that_would_divide_by_zero_is_refused() {
+    let tmp = copy_of_tiny();
+    edit_manifest(tmp.path(), |m| {
+        m["graphs"]["vision"]["preprocess"]["std"] = serde_json::json!([128.0, 0.0, 128.0])
+    });
+    let err = stderr(&verify(tmp.path()));
+    assert!(
+        err.contains(
+            "role vision: file vision.onnx: field `preprocess`: expected finite means and positive"
+        ),
+        "{err}"
+    );
+    let tmp = copy_of_tiny();
+    edit_manifest(tmp.path(), |m| {
+        m["graphs"]["vision"]["preprocess"]["width"] = 0.into()
+    });
+    let err = stderr(&verify(tmp.path()));
+    assert!(
+        err.contains("expected a width and height of at least 1, found 0×32"),
+        "{err}"
+    );
+}
+
+#[test]
 fn plugins_named_by_the_manifest_are_verified() {
     let tmp = copy_of_tiny();
     edit_manifest(tmp.path(), |m| {

@@ -231,6 +231,27 @@ impl Bundle {
                     }
                 }
             }
+            if let Some(pp) = &spec.preprocess {
+                if pp.width == 0 || pp.height == 0 {
+                    problems.push(self.problem(
+                        Some(&label),
+                        Some(&spec.file),
+                        format!("field `preprocess`: expected a width and height of at least 1, found {}×{}", pp.width, pp.height),
+                    ));
+                }
+                if pp.std.iter().any(|s| !(s.is_finite() && *s > 0.0))
+                    || pp.mean.iter().any(|m| !m.is_finite())
+                {
+                    problems.push(self.problem(
+                        Some(&label),
+                        Some(&spec.file),
+                        format!(
+                            "field `preprocess`: expected finite means and positive finite standard deviations, found mean {:?}, std {:?}",
+                            pp.mean, pp.std
+                        ),
+                    ));
+                }
+            }
             if spec.intra_threads == Some(0) {
                 problems.push(self.problem(
                     Some(&label),
