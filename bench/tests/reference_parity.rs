@@ -52,7 +52,9 @@ fn dump(pipeline: PipelineKind, steps: usize, overrides: serde_json::Value, dir:
     let overrides = serde_json::from_value(overrides).unwrap();
     let nav = open_navigator(&default_bundle(), pipeline, &overrides, None).unwrap();
     let world = BenchWorld::new(2000, 0).unwrap();
-    dump_episode(&nav, &world, steps, &overrides, dir).unwrap().0
+    dump_episode(&nav, &world, steps, &overrides, dir)
+        .unwrap()
+        .0
 }
 
 #[test]
@@ -77,10 +79,16 @@ fn the_python_reference_reaches_aeronavs_decisions_and_notices_a_difference() {
             Action::Ask { .. } => "ASK",
         })
         .collect();
-    assert_eq!(kinds, ["MOVE", "MOVE", "MOVE", "MOVE", "MOVE", "MOVE", "STOP"]);
+    assert_eq!(
+        kinds,
+        ["MOVE", "MOVE", "MOVE", "MOVE", "MOVE", "MOVE", "STOP"]
+    );
     let (ok, stderr) = replay(&aerial_dir);
     assert!(ok, "AerialVLA decisions differ:\n{stderr}");
-    assert!(stderr.contains("7 decisions checked, 0 mismatches"), "{stderr}");
+    assert!(
+        stderr.contains("7 decisions checked, 0 mismatches"),
+        "{stderr}"
+    );
 
     // CityNav: grouped action tokens, the landmark map, the history.
     let city_dir = tmp.path().join("citynav");
@@ -112,5 +120,8 @@ fn the_python_reference_reaches_aeronavs_decisions_and_notices_a_difference() {
     altered.rewrite_steps().unwrap();
     let (ok, stderr) = replay(&city_dir);
     assert!(!ok, "a changed decision kind went unnoticed:\n{stderr}");
-    assert!(stderr.contains("step 4: expected STOP, found MOVE"), "{stderr}");
+    assert!(
+        stderr.contains("step 4: expected STOP, found MOVE"),
+        "{stderr}"
+    );
 }
