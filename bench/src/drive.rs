@@ -83,6 +83,7 @@ pub fn open_navigator(
         ask: false,
         plugin_dirs: plugin_dirs(),
         plugin_overrides: overrides.clone(),
+        ..NavigatorOptions::default()
     };
     Ok(Arc::new(Navigator::open(bundle, options)?))
 }

@@ -12,7 +12,9 @@ use aeronav_plugin_host::{Dim, PluginInstance, TensorRef};
 use serde_json::json;
 
 use super::plugins::plugin_err;
-use super::{Action, Decision, Navigator, NavigatorOptions, Observation, Pose, Timings};
+use super::{
+    Action, Decision, Navigator, NavigatorOptions, Observation, Pose, QuestionSource, Timings,
+};
 use crate::bundle::{LoadedBundle, LoadedGraph};
 use crate::dialogue::Dialogue;
 use crate::encoders::{TextEncoder, TextStates, VisionEncoder};
@@ -26,6 +28,8 @@ pub(crate) struct Shared {
     text: TextEncoder,
     generator: Option<Generator>,
     question_prompt: String,
+    /// Questions used in turn instead of the decoder (empty: the decoder writes them).
+    fixed_questions: Vec<String>,
     sta_graph: Arc<LoadedGraph>,
     policy: Arc<LoadedGraph>,
     heads: Arc<LoadedGraph>,
@@ -69,7 +73,17 @@ impl Shared {
                 }
             }
         }
-        let generator = if options.ask && bundle.graphs.contains_key("decoder") {
+        if let QuestionSource::Fixed(list) = &options.questions {
+            if list.is_empty() || list.iter().any(|q| q.trim().is_empty()) {
+                return Err(Error::InvalidInput {
+                    what: "navigator option `questions`".into(),
+                    expected: "at least one fixed question, none of them empty".into(),
+                    found: format!("{list:?}"),
+                });
+            }
+        }
+        let use_decoder = options.questions == QuestionSource::Decoder;
+        let generator = if options.ask && use_decoder && bundle.graphs.contains_key("decoder") {
             Some(Generator::new(bundle)?)
         } else {
             None
@@ -86,6 +100,10 @@ impl Shared {
             text: TextEncoder::new(bundle)?,
             generator,
             question_prompt,
+            fixed_questions: match &options.questions {
+                QuestionSource::Fixed(list) => list.clone(),
+                QuestionSource::Decoder => Vec::new(),
+            },
             sta_graph: bundle.graph("sta")?,
             policy: bundle.graph("policy")?,
             heads: bundle.graph("heads")?,
@@ -116,6 +134,7 @@ pub(crate) struct EpisodeState {
     features: Option<StepFeatures>,
     dialogue_cache: Option<(String, TextStates)>,
     last_progress: Option<f32>,
+    questions_asked: usize,
 }
 
 impl EpisodeState {
@@ -126,7 +145,9 @@ impl EpisodeState {
         } else {
             "vision"
         };
-        let can_ask = nav.options.ask && bundle.graphs.contains_key("decoder");
+        let can_ask = nav.options.ask
+            && (bundle.graphs.contains_key("decoder")
+                || matches!(nav.options.questions, QuestionSource::Fixed(_)));
         let pnaq_overrides = if can_ask {
             json!({})
         } else {
@@ -142,6 +163,7 @@ impl EpisodeState {
             features: None,
             dialogue_cache: None,
             last_progress: None,
+            questions_asked: 0,
         })
     }
 
@@ -313,7 +335,11 @@ impl EpisodeState {
             },
             1 => {
                 let t = Instant::now();
-                let question = self.question(sh, dialogue, obs, step, progress)?;
+                let question = match sh.fixed_questions.len() {
+                    0 => self.question(sh, dialogue, obs, step, progress)?,
+                    n => sh.fixed_questions[self.questions_asked % n].clone(),
+                };
+                self.questions_asked += 1;
                 timings.add("decoder", t);
                 Action::Ask { question }
             }

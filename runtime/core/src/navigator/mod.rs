@@ -189,6 +189,19 @@ pub struct NavigatorOptions {
     /// Plugin kind → configuration fields that replace the manifest's (e.g. a benchmark raising
     /// `decision.max_steps`). Validated by the plugin like the manifest's own.
     pub plugin_overrides: std::collections::BTreeMap<String, serde_json::Value>,
+    /// Who writes the AerialVLA questions.
+    pub questions: QuestionSource,
+}
+
+/// Who writes the question of an ASK decision.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub enum QuestionSource {
+    /// The bundle's decoder, from the manifest's question prompt (no asking without a decoder).
+    #[default]
+    Decoder,
+    /// These questions in turn (question k is `list[k % len]`): for hosts without a language model
+    /// and for evaluations that must not spend a second per question on generation.
+    Fixed(Vec<String>),
 }
 
 impl Default for NavigatorOptions {
@@ -199,6 +212,7 @@ impl Default for NavigatorOptions {
             ask: true,
             plugin_dirs: Vec::new(),
             plugin_overrides: Default::default(),
+            questions: QuestionSource::Decoder,
         }
     }
 }
@@ -286,6 +300,12 @@ impl Navigator {
 
     pub fn bundle(&self) -> &LoadedBundle {
         &self.bundle
+    }
+
+    /// The plugin libraries the pipeline opened, for hosts that run a plugin on their own (the
+    /// training-data tools run hstf and sta on the backbone's raw features).
+    pub fn plugins(&self) -> &NavigatorPlugins {
+        &self.plugins
     }
 
     /// Starts an episode: fresh plugin instances, the instruction as the first dialogue turn.
