@@ -1,13 +1,19 @@
 //! `aeronav run` (one episode in the built-in world) and `aeronav eval` (a split, sharded, merged).
 
+use std::collections::BTreeMap;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
 
 use aeronav_core::bundle::LoadOptions;
-use aeronav_core::navigator::{Action, Decision, Navigator, NavigatorOptions, PipelineKind};
-use aeronav_sim::eval::{evaluate, merge, tables, EvalOptions, EvalReport};
+use aeronav_core::navigator::{
+    Action, Decision, Navigator, NavigatorOptions, PipelineKind, QuestionSource,
+};
+use aeronav_sim::baselines::{run_baseline_episode, Baseline};
+use aeronav_sim::eval::{
+    evaluate_agent, merge, report_json, tables, Agent, EvalOptions, EvalReport, PILOT_QUESTIONS,
+};
 use aeronav_sim::{draw, run_episode, CommanderChoice, Scores, StepLog};
 use aeronav_world::{generate_split, HumanCommander, Split, SplitOptions, World};
 use clap::{Args, Subcommand};
@@ -25,9 +31,121 @@ pub struct NavigatorArgs {
     /// Use this vision variant (e.g. dinov2_vits14) instead of the manifest's choice.
     #[arg(long)]
     vision_variant: Option<String>,
+    /// Replace one field of a plugin's manifest configuration: KIND.FIELD=JSON, repeatable (e.g.
+    /// history_cropper.radii=[1], decision.question_budget=15,
+    /// action_grouping.history_mode='"sliding"').
+    #[arg(long = "plugin-config", value_name = "KIND.FIELD=JSON")]
+    plugin_config: Vec<String>,
+    /// Who writes the questions: the bundle's decoder, or a fixed list of generic pilot questions.
+    #[arg(long, default_value = "decoder", value_parser = ["decoder", "fixed"])]
+    questions: String,
+    /// Fly a baseline of the aerialvla pipeline instead of the navigator.
+    #[arg(long, value_parser = ["straight", "random"])]
+    baseline: Option<String>,
+    /// Seed of the random baseline.
+    #[arg(long, default_value_t = 0)]
+    baseline_seed: u64,
+}
+
+/// Plugin kinds the manifests configure.
+const PLUGIN_KINDS: [&str; 4] = [
+    "map_builder",
+    "history_cropper",
+    "decision",
+    "action_grouping",
+];
+
+/// `KIND.FIELD=JSON` arguments merged into one configuration object per kind.
+fn plugin_overrides(
+    args: &[String],
+) -> Result<BTreeMap<String, serde_json::Value>, Box<dyn std::error::Error>> {
+    let mut out: BTreeMap<String, serde_json::Value> = BTreeMap::new();
+    for arg in args {
+        let bad = |why: String| format!("--plugin-config {arg}: {why}");
+        let (key, json) = arg.split_once('=').ok_or_else(|| {
+            bad("expected KIND.FIELD=JSON, e.g. history_cropper.radii=[1], found no `=`".into())
+        })?;
+        let (kind, field) = key.split_once('.').ok_or_else(|| {
+            bad(format!(
+                "expected KIND.FIELD before `=`, found `{key}` without a `.`"
+            ))
+        })?;
+        if !PLUGIN_KINDS.contains(&kind) {
+            return Err(bad(format!(
+                "expected a plugin kind ({}), found `{kind}`",
+                PLUGIN_KINDS.join(", ")
+            ))
+            .into());
+        }
+        if field.is_empty() {
+            return Err(bad("expected a field name after the kind, found none".into()).into());
+        }
+        let value: serde_json::Value = serde_json::from_str(json).map_err(|e| {
+            bad(format!(
+                "expected a JSON value after `=`, found `{json}` ({e}); a string needs JSON quotes, e.g. KIND.FIELD='\"text\"'"
+            ))
+        })?;
+        let entry = out
+            .entry(kind.to_string())
+            .or_insert_with(|| serde_json::Value::Object(Default::default()));
+        if let Some(obj) = entry.as_object_mut() {
+            obj.insert(field.to_string(), value);
+        }
+    }
+    Ok(out)
 }
 
 impl NavigatorArgs {
+    fn baseline(&self) -> Option<Baseline> {
+        self.baseline
+            .as_deref()
+            .and_then(|b| Baseline::parse(b, self.baseline_seed))
+    }
+
+    /// Refuses switches that mean nothing for a baseline, so no table row is mislabelled.
+    fn check_baseline(&self) -> Result<(), Box<dyn std::error::Error>> {
+        if let Some(b) = &self.baseline {
+            if self.pipeline.as_deref().is_some_and(|p| p != "aerialvla") {
+                return Err(format!(
+                    "--baseline {b}: the baselines fly the aerialvla pipeline, not --pipeline {}",
+                    self.pipeline.as_deref().unwrap_or("")
+                )
+                .into());
+            }
+            if !self.plugin_config.is_empty()
+                || self.vision_variant.is_some()
+                || self.questions != "decoder"
+            {
+                return Err(format!("--baseline {b}: runs no navigator, so --plugin-config, --vision-variant and --questions do not apply").into());
+            }
+        }
+        Ok(())
+    }
+
+    /// What the report records about the agent.
+    fn settings(&self) -> BTreeMap<String, String> {
+        let mut s = BTreeMap::new();
+        if let Some(b) = &self.baseline {
+            s.insert("baseline".into(), b.clone());
+            if b == "random" {
+                s.insert("baseline_seed".into(), self.baseline_seed.to_string());
+            }
+            return s;
+        }
+        s.insert("bundle".into(), self.bundle.display().to_string());
+        s.insert("questions".into(), self.questions.clone());
+        if let Some(p) = &self.pipeline {
+            s.insert("pipeline".into(), p.clone());
+        }
+        if let Some(v) = &self.vision_variant {
+            s.insert("vision_variant".into(), v.clone());
+        }
+        for (i, c) in self.plugin_config.iter().enumerate() {
+            s.insert(format!("plugin_config.{i}"), c.clone());
+        }
+        s
+    }
+
     fn open(
         &self,
         ort_lib: Option<&Path>,
@@ -40,13 +158,32 @@ impl NavigatorArgs {
         if let Some(v) = &self.vision_variant {
             load.variants.insert("vision".into(), v.clone());
         }
+        let plugin_overrides = plugin_overrides(&self.plugin_config)?;
         let options = NavigatorOptions {
             pipeline: self.pipeline.as_deref().and_then(PipelineKind::parse),
             load,
             ask,
+            plugin_overrides: plugin_overrides.clone(),
+            questions: match self.questions.as_str() {
+                "fixed" => {
+                    QuestionSource::Fixed(PILOT_QUESTIONS.iter().map(|q| q.to_string()).collect())
+                }
+                _ => QuestionSource::Decoder,
+            },
             ..NavigatorOptions::default()
         };
-        Ok(Arc::new(Navigator::open(&self.bundle, options)?))
+        let navigator = Navigator::open(&self.bundle, options)?;
+        // An override for a plugin this pipeline does not use would silently change nothing.
+        for kind in plugin_overrides.keys() {
+            if navigator.plugins().spec(kind).is_none() {
+                return Err(format!(
+                    "--plugin-config {kind}.…: the {} pipeline has no {kind} plugin",
+                    navigator.pipeline()
+                )
+                .into());
+            }
+        }
+        Ok(Arc::new(navigator))
     }
 }
 
@@ -156,12 +293,23 @@ pub fn run(args: &RunArgs, ort_lib: Option<&Path>) -> CmdResult {
                 .join(", ")
         )
     })?;
-    let navigator = args.nav.open(ort_lib, args.commander != "none")?;
+    args.nav.check_baseline()?;
+    let navigator = match args.nav.baseline() {
+        Some(_) => None,
+        None => Some(args.nav.open(ort_lib, args.commander != "none")?),
+    };
+    let agent = match (&navigator, args.nav.baseline()) {
+        (Some(n), _) => format!(
+            "bundle {} | pipeline {}",
+            args.nav.bundle.display(),
+            n.pipeline()
+        ),
+        (None, Some(b)) => format!("baseline {} | pipeline aerialvla", b.name()),
+        (None, None) => unreachable!("a navigator or a baseline"),
+    };
     println!(
-        "aeronav {} | bundle {} | pipeline {} | episode {} ({}, {:.0} m to the goal)",
+        "aeronav {} | {agent} | episode {} ({}, {:.0} m to the goal)",
         env!("CARGO_PKG_VERSION"),
-        args.nav.bundle.display(),
-        navigator.pipeline(),
         episode.id,
         episode.difficulty.map(|d| d.name()).unwrap_or("?"),
         episode.start_goal_distance_m
@@ -173,7 +321,11 @@ pub fn run(args: &RunArgs, ort_lib: Option<&Path>) -> CmdResult {
         "human" => CommanderChoice::Custom(Box::new(HumanCommander::stdio())),
         _ => CommanderChoice::None,
     };
-    let result = run_episode(&navigator, &world, episode, &mut commander, print_step)?;
+    let result = match (&navigator, args.nav.baseline()) {
+        (Some(n), _) => run_episode(n, &world, episode, &mut commander, print_step)?,
+        (None, Some(b)) => run_baseline_episode(b, episode, print_step)?,
+        (None, None) => unreachable!("a navigator or a baseline"),
+    };
     std::fs::create_dir_all(&args.out).map_err(|e| format!("{}: {e}", args.out.display()))?;
     let png = args.out.join("trajectory.png");
     draw::trajectory_png(&world, episode, &result, &png)?;
@@ -208,8 +360,8 @@ pub struct EvalArgs {
     episodes: usize,
     #[arg(long, default_value = "oracle", value_parser = ["oracle", "none"])]
     commander: String,
-    /// Write the report (every episode's scores) as JSON.
-    #[arg(long)]
+    /// Write the report as JSON: every episode's scores and a `summary` per difficulty bin.
+    #[arg(long, value_name = "FILE")]
     json: Option<PathBuf>,
     /// Run shard I of N (episodes whose index ≡ I mod N), e.g. 0/2.
     #[arg(long)]
@@ -231,11 +383,20 @@ fn write_report(
     path: &Option<PathBuf>,
 ) -> Result<(), Box<dyn std::error::Error>> {
     if let Some(p) = path {
-        std::fs::write(p, serde_json::to_string_pretty(report)?)
+        std::fs::write(p, serde_json::to_string_pretty(&report_json(report)?)?)
             .map_err(|e| format!("{}: {e}", p.display()))?;
         eprintln!("wrote {}", p.display());
     }
     Ok(())
+}
+
+/// The model column of the tables: the baseline's name, or aeronav.
+fn model_label(report: &EvalReport) -> &str {
+    match report.settings.get("baseline").map(String::as_str) {
+        Some("straight") => "straight (baseline)",
+        Some("random") => "random (baseline)",
+        _ => "aeronav",
+    }
 }
 
 pub fn eval(args: &EvalArgs, ort_lib: Option<&Path>) -> CmdResult {
@@ -249,7 +410,7 @@ pub fn eval(args: &EvalArgs, ort_lib: Option<&Path>) -> CmdResult {
             );
         }
         let merged = merge(reports)?;
-        print!("{}", tables(&merged, "aeronav"));
+        print!("{}", tables(&merged, model_label(&merged)));
         write_report(&merged, json)?;
         return Ok(ExitCode::SUCCESS);
     }
@@ -274,7 +435,12 @@ pub fn eval(args: &EvalArgs, ort_lib: Option<&Path>) -> CmdResult {
             }
         }
     };
-    let navigator = args.nav.open(ort_lib, args.commander == "oracle")?;
+    args.nav.check_baseline()?;
+    let baseline = args.nav.baseline();
+    let navigator = match baseline {
+        Some(_) => None,
+        None => Some(args.nav.open(ort_lib, args.commander == "oracle")?),
+    };
     let bar = indicatif::ProgressBar::new(0);
     bar.set_style(
         indicatif::ProgressStyle::with_template(
@@ -287,13 +453,19 @@ pub fn eval(args: &EvalArgs, ort_lib: Option<&Path>) -> CmdResult {
         episodes: args.episodes,
         shard,
         oracle_seed: (args.commander == "oracle").then_some(7),
+        settings: args.nav.settings(),
     };
-    let report = evaluate(&navigator, &opts, |done, total| {
+    let agent = match (&navigator, baseline) {
+        (Some(n), _) => Agent::Navigator(n),
+        (None, Some(b)) => Agent::Baseline(b),
+        (None, None) => unreachable!("a navigator or a baseline"),
+    };
+    let report = evaluate_agent(agent, &opts, |done, total| {
         bar.set_length(total as u64);
         bar.set_position(done as u64);
     })?;
     bar.finish_and_clear();
-    print!("{}", tables(&report, "aeronav"));
+    print!("{}", tables(&report, model_label(&report)));
     std::io::stdout().flush().ok();
     write_report(&report, &args.json)?;
     Ok(ExitCode::SUCCESS)

@@ -197,3 +197,113 @@ fn plugins_list_json_shows_the_four_plugins_with_their_kinds() {
         assert_eq!(kinds.get(id).map(String::as_str), Some(kind), "{stdout}");
     }
 }
+
+#[test]
+fn baseline_eval_writes_tables_and_a_summary_per_bin() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("straight.json");
+    let o = aeronav(&[
+        "eval",
+        "--baseline",
+        "straight",
+        "--split",
+        "val-unseen",
+        "--episodes",
+        "8",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    assert!(stdout.contains("| straight (baseline) |"), "{stdout}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["settings"]["baseline"], "straight");
+    let episodes = report["episodes"].as_array().unwrap();
+    assert_eq!(episodes.len(), 8);
+    let successes = episodes.iter().filter(|e| e["success"] == true).count();
+    let all = &report["summary"]["bins"]["all"];
+    assert_eq!(all["episodes"], 8);
+    assert_eq!(all["SR"].as_f64().unwrap(), 100.0 * successes as f64 / 8.0);
+    assert_eq!(all["questions_per_episode"], 0.0);
+    // The bins partition the episodes.
+    let binned: u64 = ["easy", "medium", "hard"]
+        .iter()
+        .filter_map(|b| report["summary"]["bins"][b]["episodes"].as_u64())
+        .sum();
+    assert_eq!(binned, 8);
+}
+
+#[test]
+fn navigator_switches_reach_the_report_and_bad_ones_name_the_argument() {
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("tiny.json");
+    let tiny = bundle("tiny");
+    let o = aeronav(&[
+        "eval",
+        "--bundle",
+        tiny.to_str().unwrap(),
+        "--split",
+        "val-unseen",
+        "--episodes",
+        "2",
+        "--questions",
+        "fixed",
+        "--plugin-config",
+        "history_cropper.radii=[1]",
+        "--plugin-config",
+        "decision.question_budget=15",
+        "--json",
+        json.to_str().unwrap(),
+    ]);
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(report["settings"]["questions"], "fixed");
+    assert_eq!(
+        report["settings"]["plugin_config.0"],
+        "history_cropper.radii=[1]"
+    );
+
+    for (arg, expected) in [
+        ("history_cropper.radii=[1", "expected a JSON value"),
+        ("nosuch.radii=[1]", "expected a plugin kind"),
+        ("history_cropper=[1]", "expected KIND.FIELD"),
+        (
+            "action_grouping.history_mode=\"sliding\"",
+            "has no action_grouping plugin",
+        ),
+        // The plugin validates the merged configuration when the navigator opens.
+        ("history_cropper.radii=\"wide\"", "history_cropper"),
+    ] {
+        let o = aeronav(&[
+            "eval",
+            "--bundle",
+            tiny.to_str().unwrap(),
+            "--split",
+            "val-unseen",
+            "--episodes",
+            "1",
+            "--plugin-config",
+            arg,
+        ]);
+        let (_, stderr) = text(&o);
+        assert!(!o.status.success(), "{arg}");
+        assert!(
+            stderr.contains(expected),
+            "{arg}: expected {expected:?} in {stderr}"
+        );
+    }
+    let o = aeronav(&[
+        "eval",
+        "--baseline",
+        "random",
+        "--questions",
+        "fixed",
+        "--split",
+        "val-unseen",
+    ]);
+    assert!(!o.status.success());
+    assert!(text(&o).1.contains("--baseline random"));
+}

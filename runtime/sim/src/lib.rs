@@ -3,6 +3,7 @@
 //! semantics, answers questions through a commander, and scores the trajectory as the benchmarks'
 //! code does. Used by `aeronav run` / `aeronav eval`, the benchmarks and the end-to-end tests.
 
+pub mod baselines;
 pub mod draw;
 pub mod eval;
 
