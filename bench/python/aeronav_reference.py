@@ -39,6 +39,11 @@ DEFAULT_INTRA_THREADS = 2
 # ONNX Runtime's default, as aeronav's sessions have it (runtime/core/src/bundle.rs, open_session);
 # `--spinning 0` sets session.intra_op.allow_spinning = 0 for experiments.
 INTRA_OP_SPINNING = "1"
+# aeronav's sessions share one process-wide intra-op pool of DEFAULT_INTRA_THREADS threads (and 1
+# inter-op thread); a graph whose manifest sets another `intra_threads` gets its own pool
+# (runtime/core/src/ort_env.rs, bundle.rs open_session). `--per-session-pools` gives every session
+# its own pool (ONNX Runtime's default, aeronav before the shared pool), for experiments.
+GLOBAL_POOL = True
 
 
 # ----------------------------------------------------------------------------------------------
@@ -76,11 +81,14 @@ class Bundle:
     def session(self, role):
         spec = self.spec(role)
         so = ort.SessionOptions()
-        so.intra_op_num_threads = spec.get("intra_threads") or DEFAULT_INTRA_THREADS
+        threads = spec.get("intra_threads") or DEFAULT_INTRA_THREADS
+        so.intra_op_num_threads = threads
         so.inter_op_num_threads = 1
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.graph_optimization_level = LEVELS[spec.get("optimization_level") or "all"]
         so.add_session_config_entry("session.intra_op.allow_spinning", INTRA_OP_SPINNING)
+        if GLOBAL_POOL and threads == DEFAULT_INTRA_THREADS:
+            so.use_per_session_threads = False
         path = os.path.join(self.dir, spec["file"])
         return ort.InferenceSession(path, so, providers=["CPUExecutionProvider"]), spec
 
@@ -1043,22 +1051,22 @@ def cmd_peak(args):
             t0 = time.perf_counter()
             fn()
             times.append(time.perf_counter() - t0)
-        return flop / float(np.median(times)) / 1e9
+        return flop / float(np.min(times)) / 1e9
 
     out = {
         "n": n,
         "reps": args.reps,
         "ort_matmul_gflops": best(lambda: sess.run(["c"], {"a": a})),
         "numpy_matmul_gflops": best(lambda: a @ b),
-        "what": f"median GFLOP/s of a {n}x{n}x{n} fp32 MatMul: ONNX Runtime with 2 intra-op "
-                "threads, and numpy's BLAS",
+        "what": f"best of {args.reps} runs of a {n}x{n}x{n} fp32 MatMul: ONNX Runtime with 2 "
+                "intra-op threads, and numpy's BLAS",
     }
     print(json.dumps(out))
     return 0
 
 
 def main(argv=None):
-    global INTRA_OP_SPINNING
+    global INTRA_OP_SPINNING, GLOBAL_POOL
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("replay")
@@ -1080,8 +1088,19 @@ def main(argv=None):
     for sp in (r, c):
         sp.add_argument("--spinning", choices=["0", "1"], default=INTRA_OP_SPINNING,
                         help="session.intra_op.allow_spinning (1 = ONNX Runtime's default, as aeronav)")
+        pools = sp.add_mutually_exclusive_group()
+        pools.add_argument("--global-pool", dest="global_pool", action="store_true", default=True,
+                           help="one process-wide intra-op pool of 2 threads shared by the sessions "
+                                "(the default, as aeronav)")
+        pools.add_argument("--per-session-pools", dest="global_pool", action="store_false",
+                           help="an intra-op pool per session (ONNX Runtime's default)")
     args = p.parse_args(argv)
     INTRA_OP_SPINNING = getattr(args, "spinning", INTRA_OP_SPINNING)
+    GLOBAL_POOL = getattr(args, "global_pool", GLOBAL_POOL)
+    if GLOBAL_POOL:
+        from onnxruntime.capi import _pybind_state
+
+        _pybind_state.set_global_thread_pool_sizes(DEFAULT_INTRA_THREADS, 1)
     return {"replay": cmd_replay, "cold": cmd_cold, "flops": cmd_flops, "peak": cmd_peak}[args.cmd](args)
 
 

@@ -5,7 +5,7 @@
 //! and only then open sessions and compare each real graph with its declared contract. Every problem
 //! found is collected, so `aeronav bundle verify` can list them all at once.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, BTreeSet};
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex};
@@ -21,8 +21,8 @@ use crate::manifest::{DType, GraphSpec, Manifest, OptimizationLevel};
 use crate::ort_env;
 
 /// Threads ONNX Runtime uses inside one operator unless the manifest or caller says otherwise: the
-/// target computer has two cores.
-pub const DEFAULT_INTRA_THREADS: usize = 2;
+/// target computer has two cores. Sessions with this count share the process-wide pool.
+pub const DEFAULT_INTRA_THREADS: usize = ort_env::SHARED_POOL_THREADS;
 
 #[derive(Debug, Clone, Default)]
 pub struct LoadOptions {
@@ -32,6 +32,9 @@ pub struct LoadOptions {
     pub intra_threads: Option<usize>,
     /// Role → variant to use instead of the manifest's choice.
     pub variants: BTreeMap<String, String>,
+    /// Load only these roles (those of them the bundle has); every role when `None`. Only the
+    /// files of the loaded graphs are hashed: `bundle verify` ([`Bundle::verify`]) checks them all.
+    pub roles: Option<BTreeSet<String>>,
 }
 
 /// One problem found in a bundle. `Display` gives the one-line form `bundle verify` prints.
@@ -204,14 +207,70 @@ impl Bundle {
     /// Checks the manifest against the role contracts and every pinned file against its sha256,
     /// without loading anything.
     pub fn verify_files(&self) -> Vec<Problem> {
+        let mut problems = self.check_manifest();
+        for (role, variant, spec) in self.all_graph_specs() {
+            self.check_graph_files(&role, variant.as_deref(), spec, &mut problems);
+        }
+        for (name, tok) in &self.manifest.tokenizers {
+            let label = format!("tokenizer {name}");
+            if self.check_pinned(None, &tok.file, &tok.sha256, &mut problems) {
+                if let Ok(path) = self.file_path(&tok.file) {
+                    if let Err(e) = tokenizers::Tokenizer::from_file(&path) {
+                        problems.push(self.problem(
+                            None,
+                            Some(&tok.file),
+                            format!("{label}: expected a tokenizer.json the tokenizers library can read: {e}"),
+                        ));
+                    }
+                }
+            }
+        }
+        for f in &self.manifest.files {
+            self.check_pinned(None, &f.file, &f.sha256, &mut problems);
+        }
+        problems
+    }
+
+    /// What loading checks before anything is handed to ONNX Runtime: the whole manifest against
+    /// the role contracts, and the sha256 of the files that will be read — the chosen graphs' (with
+    /// their external data), the tokenizers and the manifest's `files`. Graphs that are not loaded
+    /// (other variants, roles the caller does not use) are left to `bundle verify`.
+    fn verify_for_load(&self, choices: &[GraphChoice]) -> Vec<Problem> {
+        let mut problems = self.check_manifest();
+        for c in choices {
+            self.check_graph_files(&c.role, c.variant.as_deref(), &c.spec, &mut problems);
+        }
+        for tok in self.manifest.tokenizers.values() {
+            self.check_pinned(None, &tok.file, &tok.sha256, &mut problems);
+        }
+        for f in &self.manifest.files {
+            self.check_pinned(None, &f.file, &f.sha256, &mut problems);
+        }
+        problems
+    }
+
+    fn check_graph_files(
+        &self,
+        role: &str,
+        variant: Option<&str>,
+        spec: &GraphSpec,
+        problems: &mut Vec<Problem>,
+    ) {
+        let label = graph_label(role, variant);
+        self.check_pinned(Some(&label), &spec.file, &spec.sha256, problems);
+        for data in &spec.data_files {
+            self.check_pinned(Some(&label), &data.file, &data.sha256, problems);
+        }
+    }
+
+    /// The manifest's own consistency, reading no file: the selection, every graph (variants
+    /// included) against its role's contract, preprocessing and thread counts.
+    fn check_manifest(&self) -> Vec<Problem> {
         let mut problems = Vec::new();
         let (_, mut selection) = self.graph_choices(&BTreeMap::new());
         problems.append(&mut selection);
         for (role, variant, spec) in self.all_graph_specs() {
-            let label = match &variant {
-                Some(v) => format!("{role} (variant {v})"),
-                None => role.clone(),
-            };
+            let label = graph_label(&role, variant.as_deref());
             match contract::role_contract(&role) {
                 None => problems.push(self.problem(
                     Some(&label),
@@ -259,27 +318,6 @@ impl Bundle {
                     "field `intra_threads`: expected at least 1, found 0",
                 ));
             }
-            self.check_pinned(Some(&label), &spec.file, &spec.sha256, &mut problems);
-            for data in &spec.data_files {
-                self.check_pinned(Some(&label), &data.file, &data.sha256, &mut problems);
-            }
-        }
-        for (name, tok) in &self.manifest.tokenizers {
-            let label = format!("tokenizer {name}");
-            if self.check_pinned(None, &tok.file, &tok.sha256, &mut problems) {
-                if let Ok(path) = self.file_path(&tok.file) {
-                    if let Err(e) = tokenizers::Tokenizer::from_file(&path) {
-                        problems.push(self.problem(
-                            None,
-                            Some(&tok.file),
-                            format!("{label}: expected a tokenizer.json the tokenizers library can read: {e}"),
-                        ));
-                    }
-                }
-            }
-        }
-        for f in &self.manifest.files {
-            self.check_pinned(None, &f.file, &f.sha256, &mut problems);
         }
         problems
     }
@@ -416,8 +454,11 @@ impl Bundle {
 
     /// Verifies the bundle and opens one session per selected graph.
     pub fn load(self, options: &LoadOptions) -> Result<LoadedBundle> {
-        let mut problems = self.verify_files();
-        let (choices, mut selection) = self.graph_choices(&options.variants);
+        let (mut choices, mut selection) = self.graph_choices(&options.variants);
+        if let Some(roles) = &options.roles {
+            choices.retain(|c| roles.contains(&c.role));
+        }
+        let mut problems = self.verify_for_load(&choices);
         problems.append(&mut selection);
         if !problems.is_empty() {
             return Err(self.invalid(problems));
@@ -535,16 +576,32 @@ pub fn open_session(
         OptimizationLevel::All => GraphOptimizationLevel::All,
     };
     let ctx = || format!("opening {}", path.display());
-    Session::builder(&rt.environment)
+    let mut builder = Session::builder(&rt.environment)
         .map_err(|e| Error::ort(ctx(), e))?
         .with_optimization_level(level)
         .map_err(|e| Error::ort(ctx(), e))?
         .with_intra_threads(intra_threads)
         .map_err(|e| Error::ort(ctx(), e))?
         .with_inter_threads(1)
-        .map_err(|e| Error::ort(ctx(), e))?
+        .map_err(|e| Error::ort(ctx(), e))?;
+    // Sessions share the environment's pool of `SHARED_POOL_THREADS`; one that asks for another
+    // count gets a pool of its own (with the thread counts set above).
+    if intra_threads != ort_env::SHARED_POOL_THREADS {
+        builder = builder
+            .with_independent_thread_pool()
+            .map_err(|e| Error::ort(ctx(), e))?;
+    }
+    builder
         .commit_from_file(path)
         .map_err(|e| Error::ort(ctx(), e))
+}
+
+/// `role` or `role (variant v)`, as problems name a graph.
+fn graph_label(role: &str, variant: Option<&str>) -> String {
+    match variant {
+        Some(v) => format!("{role} (variant {v})"),
+        None => role.to_string(),
+    }
 }
 
 fn graph_tensor(name: &str, ty: &ValueType) -> GraphTensor {
@@ -601,4 +658,135 @@ pub fn sha256_file(path: &Path) -> std::io::Result<String> {
 
 pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tiny() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/tiny")
+    }
+
+    /// A copy of the tiny bundle in a fresh directory under the target's temporary space.
+    fn tiny_copy(name: &str) -> PathBuf {
+        let dir =
+            std::env::temp_dir().join(format!("aeronav-core-bundle-{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for entry in std::fs::read_dir(tiny()).unwrap() {
+            let entry = entry.unwrap();
+            std::fs::copy(entry.path(), dir.join(entry.file_name())).unwrap();
+        }
+        dir
+    }
+
+    fn roles(list: &[&str]) -> Option<BTreeSet<String>> {
+        Some(list.iter().map(|r| r.to_string()).collect())
+    }
+
+    #[test]
+    fn load_opens_only_the_requested_roles() {
+        let options = LoadOptions {
+            roles: roles(&["vision", "projector", "not_in_this_bundle"]),
+            ..LoadOptions::default()
+        };
+        let loaded = Bundle::open(tiny()).unwrap().load(&options).unwrap();
+        assert_eq!(
+            loaded.graphs.keys().collect::<Vec<_>>(),
+            ["projector", "vision"]
+        );
+        let e = loaded.graph("policy").err().unwrap().to_string();
+        assert!(e.contains("found only [projector, vision]"), "{e}");
+        let all = Bundle::open(tiny())
+            .unwrap()
+            .load(&LoadOptions::default())
+            .unwrap();
+        assert_eq!(all.graphs.len(), 7);
+    }
+
+    #[test]
+    fn load_hashes_the_files_it_loads_and_verify_hashes_them_all() {
+        let dir = tiny_copy("hash");
+        // A graph file that no longer matches its pin.
+        let mut bytes = std::fs::read(dir.join("citynav_policy.onnx")).unwrap();
+        bytes.push(0);
+        std::fs::write(dir.join("citynav_policy.onnx"), bytes).unwrap();
+
+        let aerial = LoadOptions {
+            roles: roles(&["vision", "projector", "text_encoder"]),
+            ..LoadOptions::default()
+        };
+        let loaded = Bundle::open(&dir).unwrap().load(&aerial).unwrap();
+        assert_eq!(loaded.graphs.len(), 3);
+
+        let e = Bundle::open(&dir)
+            .unwrap()
+            .load(&LoadOptions::default())
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("role citynav_policy: file citynav_policy.onnx: sha256 mismatch"),
+            "{e}"
+        );
+        let with_it = LoadOptions {
+            roles: roles(&["citynav_policy"]),
+            ..LoadOptions::default()
+        };
+        assert!(Bundle::open(&dir).unwrap().load(&with_it).is_err());
+
+        let problems = Bundle::open(&dir).unwrap().verify_files();
+        assert_eq!(problems.len(), 1, "{problems:?}");
+        assert_eq!(problems[0].role.as_deref(), Some("citynav_policy"));
+        assert!(problems[0].message.starts_with("sha256 mismatch"));
+
+        // The tokenizer is read by the text encoder: always hashed.
+        let mut tok = std::fs::read(dir.join("text_tokenizer.json")).unwrap();
+        tok.push(b' ');
+        std::fs::write(dir.join("text_tokenizer.json"), tok).unwrap();
+        let e = Bundle::open(&dir)
+            .unwrap()
+            .load(&aerial)
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("file text_tokenizer.json: sha256 mismatch"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_session_with_its_own_thread_count_computes_what_the_shared_pool_computes() {
+        let bundle = Bundle::open(tiny()).unwrap();
+        let shared = bundle
+            .open_graph("vision", None, &LoadOptions::default())
+            .unwrap();
+        let own = bundle
+            .open_graph(
+                "vision",
+                None,
+                &LoadOptions {
+                    intra_threads: Some(1),
+                    ..LoadOptions::default()
+                },
+            )
+            .unwrap();
+        let pp = shared.spec.preprocess.clone().unwrap();
+        let (w, h) = (pp.width as usize, pp.height as usize);
+        let pixels: Vec<f32> = (0..3 * w * h)
+            .map(|i| ((i % 97) as f32 - 48.0) / 50.0)
+            .collect();
+        let input = crate::Tensor::f32([1, 3, h, w], pixels);
+        let a = shared.run(&[("pixel_values", &input)]).unwrap();
+        let b = own.run(&[("pixel_values", &input)]).unwrap();
+        let (a, b) = (a["tokens"].as_f32().unwrap(), b["tokens"].as_f32().unwrap());
+        assert!(!a.is_empty());
+        assert!(a
+            .iter()
+            .zip(b)
+            .all(|(x, y)| (x - y).abs() <= 1e-5 * (1.0 + x.abs())));
+    }
 }

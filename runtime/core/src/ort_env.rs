@@ -94,6 +94,10 @@ pub struct Runtime {
     pub version: String,
 }
 
+/// Threads of the process-wide intra-op pool that sessions share: the target computer has two
+/// cores.
+pub const SHARED_POOL_THREADS: usize = 2;
+
 static RUNTIME: OnceLock<Runtime> = OnceLock::new();
 static INIT_LOCK: Mutex<()> = Mutex::new(());
 
@@ -114,9 +118,19 @@ pub fn runtime(explicit: Option<&Path>) -> Result<&'static Runtime> {
         tried: format!("{} ({source})", path.display()),
         hint: SETUP_HINT,
     })?;
+    // One intra-op pool for every session. With a pool per session, each pool's workers spin for a
+    // while after each run (ONNX Runtime's default), and on two cores the next graph — or the plugin
+    // code between graphs — competes with the previous graph's spinning workers: a vision run that
+    // takes 4.6 ms alone took 24 ms inside the step (bench/README.md). A session whose manifest asks
+    // for another thread count keeps a pool of its own (`bundle::open_session`).
+    let pool = ort::environment::GlobalThreadPoolOptions::default()
+        .with_intra_threads(SHARED_POOL_THREADS)
+        .and_then(|p| p.with_inter_threads(1))
+        .map_err(|e| Error::ort("creating ONNX Runtime's shared thread pool", e))?;
     let environment = builder
         .with_name("aeronav")
         .with_telemetry(false)
+        .with_global_thread_pool(pool)
         .build()
         .map_err(|e| Error::ort("creating the ONNX Runtime environment", e))?;
     let version = library_version(&path).unwrap_or_else(|| "unknown".into());

@@ -4,7 +4,8 @@
 
 use std::collections::BTreeMap;
 
-use ort::value::{DynValue, Tensor as OrtTensor, ValueType};
+use ort::session::SessionInputValue;
+use ort::value::{DynValue, TensorRef, ValueType};
 
 use crate::bundle::{dtype_of, LoadedGraph};
 use crate::contract::format_shape;
@@ -79,14 +80,16 @@ impl Tensor {
         }
     }
 
-    fn to_ort(&self) -> std::result::Result<DynValue, ort::Error> {
+    /// A view of the data for ONNX Runtime: no copy of the input (a batch of pixels, a KV cache)
+    /// per run.
+    fn as_ort_view(&self) -> std::result::Result<SessionInputValue<'_>, ort::Error> {
         let shape = self.shape.clone();
         Ok(match &self.data {
-            TensorData::F32(v) => OrtTensor::from_array((shape, v.clone()))?.into_dyn(),
-            TensorData::I64(v) => OrtTensor::from_array((shape, v.clone()))?.into_dyn(),
-            TensorData::I32(v) => OrtTensor::from_array((shape, v.clone()))?.into_dyn(),
-            TensorData::U8(v) => OrtTensor::from_array((shape, v.clone()))?.into_dyn(),
-            TensorData::Bool(v) => OrtTensor::from_array((shape, v.clone()))?.into_dyn(),
+            TensorData::F32(v) => TensorRef::from_array_view((shape, &v[..]))?.into(),
+            TensorData::I64(v) => TensorRef::from_array_view((shape, &v[..]))?.into(),
+            TensorData::I32(v) => TensorRef::from_array_view((shape, &v[..]))?.into(),
+            TensorData::U8(v) => TensorRef::from_array_view((shape, &v[..]))?.into(),
+            TensorData::Bool(v) => TensorRef::from_array_view((shape, &v[..]))?.into(),
         })
     }
 
@@ -201,11 +204,12 @@ impl LoadedGraph {
             });
         }
         let ctx = || format!("running role {} ({})", self.role, self.path.display());
-        let mut values = Vec::with_capacity(inputs.len());
+        let mut values: Vec<(std::borrow::Cow<'_, str>, SessionInputValue<'_>)> =
+            Vec::with_capacity(inputs.len());
         for (name, t) in inputs {
             values.push((
-                name.to_string(),
-                t.to_ort().map_err(|e| Error::ort(ctx(), e))?,
+                std::borrow::Cow::Borrowed(*name),
+                t.as_ort_view().map_err(|e| Error::ort(ctx(), e))?,
             ));
         }
         let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
