@@ -46,7 +46,9 @@ pub fn machine() -> Machine {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Bandwidth {
+    /// The best pass: what the memory can stream (a bound should not be pessimistic).
     pub gb_per_s: f64,
+    pub median_gb_per_s: f64,
     pub bytes: usize,
     pub threads: usize,
     pub reps: usize,
@@ -72,7 +74,7 @@ fn sum_words(words: &[u64]) -> u64 {
 }
 
 /// Streaming-read bandwidth: `threads` threads each sum their share of a `bytes` buffer (far
-/// larger than the caches); the median over `reps` passes after one untimed pass.
+/// larger than the caches); the best and the median of `reps` passes after one untimed pass.
 pub fn stream_read(bytes: usize, threads: usize, reps: usize) -> Bandwidth {
     let words = bytes / 8;
     // Distinct values: pages are really committed and the sum cannot be folded away.
@@ -98,12 +100,13 @@ pub fn stream_read(bytes: usize, threads: usize, reps: usize) -> Bandwidth {
         rates.push((words * 8) as f64 / t0.elapsed().as_secs_f64() / 1e9);
     }
     Bandwidth {
-        gb_per_s: median(&rates).unwrap_or(0.0),
+        gb_per_s: rates.iter().copied().fold(0.0, f64::max),
+        median_gb_per_s: median(&rates).unwrap_or(0.0),
         bytes: words * 8,
         threads,
         reps: reps.max(1),
         what: format!(
-            "median of {} passes: {threads} threads summing u64 words of one {} MiB buffer",
+            "best of {} passes: {threads} threads summing u64 words of one {} MiB buffer",
             reps.max(1),
             (words * 8) >> 20
         ),

@@ -74,7 +74,7 @@ impl Plan {
                 vision_reps: 5,
                 cold_reps: 1,
                 cold_steps: 5,
-                bandwidth_bytes: 256 << 20,
+                bandwidth_bytes: 512 << 20,
                 peak_reps: 5,
             }
         } else {
@@ -87,7 +87,7 @@ impl Plan {
                 vision_reps: 15,
                 cold_reps: 3,
                 cold_steps: 10,
-                bandwidth_bytes: 1 << 30,
+                bandwidth_bytes: 512 << 20,
                 peak_reps: 20,
             }
         }
@@ -560,7 +560,7 @@ pub fn run_suite(opts: &SuiteOptions, log: &mut dyn FnMut(&str)) -> Result<Repor
     }
 
     log("memory bandwidth");
-    let bandwidth = stream_read(plan.bandwidth_bytes, DEFAULT_INTRA_THREADS, 5);
+    let bandwidth = stream_read(plan.bandwidth_bytes, DEFAULT_INTRA_THREADS, 7);
     let decoder_bound = generation.iter().find(|g| g.variant == "q4").map(|g| {
         let bound = bandwidth.gb_per_s * 1e9 / g.weight_bytes as f64;
         DecoderBound {
