@@ -631,17 +631,17 @@ class AerialVla:
             self.dialogue = self.text.encode("[INS] " + self.instruction.strip())
         states, dialogue_mask = self.dialogue
         tm.lap("text")
-        (act,) = self.policy.run(
-            ["act"],
-            {
-                "view": view_tokens,
-                "map": map_tokens,
-                "history": history,
-                "history_mask": history_mask,
-                "dialogue": states,
-                "dialogue_mask": dialogue_mask,
-            },
-        )
+        feeds = {
+            "view": view_tokens,
+            "map": map_tokens,
+            "history": history,
+            "history_mask": history_mask,
+            "dialogue": states,
+            "dialogue_mask": dialogue_mask,
+        }
+        if any(i.name == "pose" for i in self.policy.get_inputs()):
+            feeds["pose"] = np.asarray([pose], dtype=np.float32)
+        (act,) = self.policy.run(["act"], feeds)
         tm.lap("policy")
         names = ["horizontal", "vertical", "stop_logit", "progress_logit", "ask_logit"]
         heads = dict(zip(names, self.heads.run(names, {"act": act})))

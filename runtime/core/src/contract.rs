@@ -127,6 +127,9 @@ pub const ROLES: &[RoleContract] = &[
             req("history_mask", F32, 2),
             req("dialogue", F32, 3),
             req("dialogue_mask", F32, 2),
+            // [batch, 4]: x, y, z (altitude) in metres and the heading in compass degrees — what
+            // the flight controller knows; answers such as "at your 7 o'clock" need the heading.
+            opt("pose", F32, 2),
         ],
         outputs: &[req("act", F32, 3)],
     },

@@ -32,6 +32,8 @@ pub(crate) struct Shared {
     fixed_questions: Vec<String>,
     sta_graph: Arc<LoadedGraph>,
     policy: Arc<LoadedGraph>,
+    /// Whether the policy graph declares the optional `pose` input.
+    policy_takes_pose: bool,
     heads: Arc<LoadedGraph>,
     max_temporal_index: i64,
     question_max_tokens: usize,
@@ -105,6 +107,12 @@ impl Shared {
                 QuestionSource::Decoder => Vec::new(),
             },
             sta_graph: bundle.graph("sta")?,
+            policy_takes_pose: bundle
+                .graph("policy")?
+                .spec
+                .inputs
+                .iter()
+                .any(|i| i.name == "pose"),
             policy: bundle.graph("policy")?,
             heads: bundle.graph("heads")?,
             max_temporal_index: param_usize(params, "max_temporal_index", 511)? as i64,
@@ -275,14 +283,27 @@ impl EpisodeState {
         timings.add("text", t);
 
         let t = Instant::now();
-        let mut act = sh.policy.run(&[
+        let pose_tensor = Tensor::f32(
+            [1, 4],
+            vec![
+                obs.pose.x as f32,
+                obs.pose.y as f32,
+                obs.pose.z as f32,
+                obs.pose.yaw_deg as f32,
+            ],
+        );
+        let mut inputs = vec![
             ("view", &f.view_tokens),
             ("map", &f.map_tokens),
             ("history", &history),
             ("history_mask", &history_mask),
             ("dialogue", &states.states),
             ("dialogue_mask", &dialogue_mask),
-        ])?;
+        ];
+        if sh.policy_takes_pose {
+            inputs.push(("pose", &pose_tensor));
+        }
+        let mut act = sh.policy.run(&inputs)?;
         timings.add("policy", t);
         let act = act.remove("act").expect("declared output");
         let t = Instant::now();
