@@ -288,6 +288,30 @@ TRAINED_DIR = Path(__file__).resolve().parents[1] / "trained"
 NAVIGATOR_ROLES = ("projector", "sta", "policy", "heads", "citynav_policy")
 
 
+def _trained_sums() -> dict:
+    """models/trained/SHA256SUMS: the sha256 every committed trained graph must have."""
+    sums = TRAINED_DIR / "SHA256SUMS"
+    if not sums.is_file():
+        return {}
+    out = {}
+    for line in sums.read_text().splitlines():
+        if line.strip():
+            digest, name = line.split(None, 1)
+            out[name.strip().lstrip("*")] = digest
+    return out
+
+
+def _check_trained(path: Path, pinned: dict) -> None:
+    import hashlib
+
+    want = pinned.get(path.name)
+    if want is None:
+        raise SystemExit(f"{path}: not listed in {TRAINED_DIR / 'SHA256SUMS'} (add its sha256 there)")
+    got = hashlib.sha256(path.read_bytes()).hexdigest()
+    if got != want:
+        raise SystemExit(f"{path}: sha256 {got} does not match {want} in {TRAINED_DIR / 'SHA256SUMS'}")
+
+
 def build_navigator(b: Builder) -> dict:
     import shutil
 
@@ -296,6 +320,7 @@ def build_navigator(b: Builder) -> dict:
     from builder import trainable
 
     report = {"trained": [], "untrained": []}
+    pinned = _trained_sums()
     w = trainable.Weights(NAVIGATOR_SEED)
     dims = trainable.Dims(**NAVIGATOR_DIMS)
     variants = {"projector_dinov2": (trainable.projector, trainable.Dims(**{**NAVIGATOR_DIMS, "vision": 384}))}
@@ -304,6 +329,7 @@ def build_navigator(b: Builder) -> dict:
         target = b.out / f"{name}.onnx"
         trained = TRAINED_DIR / f"{name}.onnx"
         if trained.is_file():
+            _check_trained(trained, pinned)
             shutil.copyfile(trained, target)
             report["trained"].append(name)
         else:
@@ -322,7 +348,8 @@ STEPS = [
     Step("decoder", [sources.SMOLLM2], ["decoder.onnx", "decoder.onnx.data", "decoder_tokenizer.json"], build_decoder),
     Step("decoder_q4", [sources.SMOLLM2], ["decoder_q4.onnx", "decoder_q4.onnx.data"], build_decoder_q4),
     Step("navigator", [], [f"{role}.onnx" for role in NAVIGATOR_ROLES] + ["projector_dinov2.onnx"], build_navigator,
-         inputs=lambda: [BUILDER_DIR / "trainable.py", *sorted(TRAINED_DIR.glob("*.onnx"))]),
+         inputs=lambda: [BUILDER_DIR / "trainable.py", *sorted(TRAINED_DIR.glob("*.onnx")),
+                         *sorted(TRAINED_DIR.glob("SHA256SUMS"))]),
 ]
 
 
@@ -363,7 +390,8 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
     from builder import trainable
     from builder.navigator import add_navigator
 
-    add_navigator(m, tile_size=224, feature_cells=7, max_temporal_index=trainable.Dims(**NAVIGATOR_DIMS).max_steps - 1)
+    add_navigator(m, tile_size=224, feature_cells=7, max_temporal_index=trainable.Dims(**NAVIGATOR_DIMS).max_steps - 1,
+                  question_budget=10)
     mf.add_tokenizer(m, "decoder", out / "decoder_tokenizer.json")
     gen = reports["decoder"]["generation"]
     mf.set_generation(m, chat_template=gen["chat_template"], bos_token_id=gen["bos_token_id"],
