@@ -420,3 +420,193 @@ pub fn check_tensor_view(data: &[u8]) {
         }
     }
 }
+
+/// The C ABI's step input (`aeronav_episode_step` / `aeronav_episode_step_citynav` of aeronav.h):
+/// an `aeronav_image` as a careless host could fill it (any width, height, stride and claimed
+/// size, a null data pointer) over a pixel buffer the fuzzer controls, any pose bits (NaN and
+/// infinities included), null pose / out / episode pointers. The episode handle is a pointer that
+/// was never returned by `aeronav_episode_begin`, so every argument check runs (they all come
+/// before the handle lookup) without a bundle or ONNX Runtime; an input accepted by those checks
+/// is then resized and normalised exactly as a vision graph's input would be
+/// (`aeronav_core::image::preprocess_into`).
+///
+/// Checked: the status is the one the argument rules give (an independent model of them below) and
+/// the thread's message names the function and the offending argument or field; nothing panics
+/// and nothing reads outside the buffer (AddressSanitizer); preprocessing an accepted image gives
+/// exactly width × height × 3 values, each within the normalised range of 0..=255.
+///
+/// Input layout: flags (bit 0: the CityNav variant with the same image as landmark map, bit 1:
+/// null data pointer, bit 2: null pose, bit 3: null out, bit 4: null episode), width, height and
+/// stride (see `Reader::extent`), the claimed size (`Reader::extent`, capped at the buffer's real
+/// length because a host that lies about readable bytes is outside any library's reach; 0xff as
+/// its first byte claims more than isize::MAX), the four pose fields as raw f64 bits, the
+/// preprocessing size (two bytes, 1..=16 each) and filter (one byte), then the pixels.
+pub fn check_capi_step(data: &[u8]) {
+    use aeronav::{
+        aeronav_decision, aeronav_episode, aeronav_episode_step, aeronav_episode_step_citynav,
+        aeronav_image, aeronav_last_error, aeronav_pose, aeronav_status,
+        AERONAV_ERR_INVALID_ARGUMENT, AERONAV_ERR_INVALID_INPUT,
+    };
+    use aeronav_core::image::{preprocess_into, ImageView};
+    use aeronav_core::manifest::{ImagePreprocess, ResizeFilter};
+    use std::ffi::CStr;
+
+    let mut r = Reader(data);
+    let flags = r.byte();
+    let (citynav, null_data, null_pose, null_out, null_episode) = (
+        flags & 1 != 0,
+        flags & 2 != 0,
+        flags & 4 != 0,
+        flags & 8 != 0,
+        flags & 16 != 0,
+    );
+    let width = r.extent() as usize;
+    let height = r.extent() as usize;
+    let stride = r.extent() as usize;
+    let huge_size = r.0.first() == Some(&0xff);
+    let claimed = r.extent() as usize;
+    let pose = aeronav_pose {
+        x: f64::from_bits(r.u64()),
+        y: f64::from_bits(r.u64()),
+        z: f64::from_bits(r.u64()),
+        yaw_deg: f64::from_bits(r.u64()),
+    };
+    let (pp_w, pp_h) = (1 + r.byte() as u32 % 16, 1 + r.byte() as u32 % 16);
+    let filter = if r.byte() & 1 == 0 {
+        ResizeFilter::Bilinear
+    } else {
+        ResizeFilter::Nearest
+    };
+    let pixels = r.0;
+    let size = if huge_size {
+        usize::MAX
+    } else {
+        claimed.min(pixels.len())
+    };
+    // A non-null pointer even for an empty buffer, as a host would pass.
+    let backing = [0u8; 1];
+    let base = if pixels.is_empty() {
+        backing.as_ptr()
+    } else {
+        pixels.as_ptr()
+    };
+    let image = aeronav_image {
+        data: if null_data { std::ptr::null() } else { base },
+        size,
+        width,
+        height,
+        stride,
+    };
+
+    // The argument rules of aeronav_episode_step, in the order the library applies them.
+    let geometry_ok = width > 0
+        && height > 0
+        && width
+            .checked_mul(3)
+            .filter(|&row| stride >= row)
+            .and_then(|row| stride.checked_mul(height - 1)?.checked_add(row))
+            .is_some_and(|need| need <= size && size <= isize::MAX as usize);
+    let bad_field = [
+        ("x", pose.x),
+        ("y", pose.y),
+        ("z", pose.z),
+        ("yaw_deg", pose.yaw_deg),
+    ]
+    .into_iter()
+    .find(|(_, v)| !v.is_finite())
+    .map(|(name, _)| name);
+    let (expected, fragment): (aeronav_status, String) = if null_episode {
+        (AERONAV_ERR_INVALID_ARGUMENT, "episode".into())
+    } else if null_data {
+        (AERONAV_ERR_INVALID_ARGUMENT, "view->data".into())
+    } else if !geometry_ok {
+        (AERONAV_ERR_INVALID_INPUT, "view".into())
+    } else if null_pose {
+        (AERONAV_ERR_INVALID_ARGUMENT, "pose".into())
+    } else if let Some(field) = bad_field {
+        (AERONAV_ERR_INVALID_INPUT, format!("pose.{field}"))
+    } else if null_out {
+        (AERONAV_ERR_INVALID_ARGUMENT, "out".into())
+    } else {
+        (
+            AERONAV_ERR_INVALID_ARGUMENT,
+            "episode: expected a live aeronav_episode".into(),
+        )
+    };
+
+    // Never returned by aeronav_episode_begin: the registry cannot hold a stack address.
+    let mut not_an_episode = 0u64;
+    let episode = if null_episode {
+        std::ptr::null_mut()
+    } else {
+        &mut not_an_episode as *mut u64 as *mut aeronav_episode
+    };
+    // SAFETY: all-zero is a valid aeronav_decision (null pointers, zero numbers); struct_size is
+    // then set as a C caller sets it.
+    let mut decision: aeronav_decision = unsafe { std::mem::zeroed() };
+    decision.struct_size = std::mem::size_of::<aeronav_decision>() as u32;
+    let out = if null_out {
+        std::ptr::null_mut()
+    } else {
+        &mut decision as *mut aeronav_decision
+    };
+    let pose_ptr = if null_pose {
+        std::ptr::null()
+    } else {
+        &pose as *const aeronav_pose
+    };
+    // SAFETY: every non-null pointer is valid for the call; the image claims at most the bytes
+    // that are there (or more than isize::MAX, which the library must refuse before reading).
+    let (status, function) = unsafe {
+        if citynav {
+            (
+                aeronav_episode_step_citynav(episode, &image, &image, pose_ptr, out),
+                "aeronav_episode_step_citynav",
+            )
+        } else {
+            (
+                aeronav_episode_step(episode, &image, pose_ptr, out),
+                "aeronav_episode_step",
+            )
+        }
+    };
+    // SAFETY: the library's message is a NUL-terminated string valid until the next call.
+    let message = unsafe { CStr::from_ptr(aeronav_last_error()) }
+        .to_string_lossy()
+        .into_owned();
+    assert_eq!(
+        status as i32, expected as i32,
+        "status for {image:?}, pose {pose:?}, flags {flags:#x}: {message}"
+    );
+    assert!(
+        message.starts_with(function) && message.contains(&fragment),
+        "the message does not name {function} and `{fragment}`: {message}"
+    );
+
+    if geometry_ok && !null_data {
+        let view = ImageView::new(width, height, stride, &pixels[..size])
+            .expect("the geometry rules above accept it");
+        let pp = ImagePreprocess {
+            width: pp_w,
+            height: pp_h,
+            mean: [127.5, 100.0, 0.0],
+            std: [127.5, 2.0, 255.0],
+            resize_filter: filter,
+        };
+        let mut out = Vec::new();
+        preprocess_into(&view, &pp, &mut out);
+        assert_eq!(out.len(), 3 * pp_w as usize * pp_h as usize);
+        let plane = (pp_w * pp_h) as usize;
+        for (i, v) in out.iter().enumerate() {
+            let c = i / plane;
+            let (lo, hi) = (
+                (0.0 - pp.mean[c]) / pp.std[c],
+                (255.0 - pp.mean[c]) / pp.std[c],
+            );
+            assert!(
+                v.is_finite() && *v >= lo - 1e-4 && *v <= hi + 1e-4,
+                "channel {c} value {v} outside [{lo}, {hi}] for {width}×{height} stride {stride}"
+            );
+        }
+    }
+}
