@@ -391,7 +391,7 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
     from builder.navigator import add_navigator
 
     add_navigator(m, tile_size=224, feature_cells=7, max_temporal_index=trainable.Dims(**NAVIGATOR_DIMS).max_steps - 1,
-                  question_budget=10)
+                  question_budget=10, stop_threshold=0.7)
     mf.add_tokenizer(m, "decoder", out / "decoder_tokenizer.json")
     gen = reports["decoder"]["generation"]
     mf.set_generation(m, chat_template=gen["chat_template"], bos_token_id=gen["bos_token_id"],

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 
 def add_navigator(manifest: dict, *, tile_size: int, feature_cells: int, max_temporal_index: int,
-                  question_budget: int = 3) -> None:
+                  question_budget: int = 3, stop_threshold: float = 0.5) -> None:
     """`question_budget`: the default bundle's trained policy asks at most once per step of its
-    10-step episodes, so it gets 10; the tiny test bundle keeps 3."""
+    10-step episodes, so it gets 10; the tiny test bundle keeps 3. `stop_threshold`: the default
+    bundle's was chosen on val-unseen episodes (models/training/README.md)."""
     manifest["plugins"] = {
         "map_builder": {"id": "aeronav.hstf", "config": {
             "meters_per_pixel": 1.0, "max_extent_m": 1536, "pose_size": "altitude", "side_per_altitude": 2.0,
@@ -20,7 +21,7 @@ def add_navigator(manifest: dict, *, tile_size: int, feature_cells: int, max_tem
         "history_cropper": {"id": "aeronav.sta", "config": {
             "radii": [1, 2, 3], "pool_grid": [2, 2], "max_history": 32, "history_overflow": "sliding"}},
         "decision": {"id": "aeronav.pnaq", "config": {
-            "variant": "paper", "horizontal_scale_m": 50.0, "vertical_scale_m": 10.0, "max_horizontal_m": 100.0,
+            "variant": "paper", "stop_threshold": stop_threshold, "horizontal_scale_m": 50.0, "vertical_scale_m": 10.0, "max_horizontal_m": 100.0,
             "max_vertical_m": 40.0, "min_z_m": 20.0, "max_z_m": 200.0, "max_steps": 15, "question_budget": question_budget,
             "min_steps_between_questions": 1}},
         "action_grouping": {"id": "aeronav.action_grouping", "config": {

@@ -226,7 +226,7 @@ def forward(p, b, switches, key=None):
     return out
 
 
-def loss_fn(p, b, switches, key=None):
+def loss_fn(p, b, switches, key=None, horizontal_loss="separate"):
     import jax
     import jax.numpy as jnp
 
@@ -243,7 +243,19 @@ def loss_fn(p, b, switches, key=None):
         return jnp.maximum(logit, 0) - logit * y + jnp.log1p(jnp.exp(-jnp.abs(logit)))
 
     move = 1.0 - lab[:, 3:4]
-    l_h = (huber(out["horizontal"] - target_h) * move).sum(-1).mean() * 4.0
+    if horizontal_loss == "product":
+        l_h = (huber(out["horizontal"] - target_h) * move).sum(-1).mean() * 4.0
+    else:
+        # Direction and distance on their own: a loss on the product lets an uncertain direction
+        # shrink the distance (the drone then creeps towards far goals).
+        pred = out["horizontal"]
+        dist_pred = jnp.sqrt((pred * pred).sum(-1) + 1e-9) * H_SCALE
+        dist_true = jnp.sqrt((target_h * target_h).sum(-1) + 1e-9) * H_SCALE
+        cos = (pred * target_h).sum(-1) / (dist_pred * dist_true / H_SCALE ** 2 + 1e-6)
+        w_dir = jnp.minimum(dist_true / 20.0, 1.0) * move[:, 0]
+        l_dir = ((1.0 - cos) * w_dir).sum() / jnp.maximum(w_dir.sum(), 1.0)
+        l_dist = (jnp.abs(jnp.log1p(dist_pred) - jnp.log1p(dist_true)) * move[:, 0]).mean()
+        l_h = 2.0 * l_dir + l_dist
     l_v = (huber(out["vertical"] - target_v) * move).mean()
     l_stop = bce(out["stop_logit"], lab[:, 3:4]).mean()
     l_prog = bce(out["progress_logit"], lab[:, 5:6]).mean() * 0.5
@@ -301,7 +313,8 @@ def train(args) -> dict:
 
     @jax.jit
     def step(params, opt_m, opt_v, t, batch, key):
-        (loss, parts_), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, switches, key)
+        (loss, parts_), grads = jax.value_and_grad(loss_fn, has_aux=True)(params, batch, switches, key,
+                                                                            args.horizontal_loss)
         if frozen_projector:
             grads = {**grads, "projector": jax.tree_util.tree_map(jnp.zeros_like, grads["projector"])}
         b1, b2 = 0.9, 0.999
@@ -315,7 +328,7 @@ def train(args) -> dict:
             params = {**params, "projector": source_projector}
         return params, opt_m, opt_v, loss, parts_
 
-    eval_loss = jax.jit(lambda p, b: loss_fn(p, b, switches))
+    eval_loss = jax.jit(lambda p, b: loss_fn(p, b, switches, None, args.horizontal_loss))
     t = 0
     log = []
     t0 = time.time()
@@ -548,6 +561,8 @@ def main(argv=None) -> int:
     t.add_argument("--seed", type=int, default=0)
     t.add_argument("--no-map", action="store_true")
     t.add_argument("--no-sta", action="store_true")
+    t.add_argument("--horizontal-loss", choices=["separate", "product"], default="separate",
+                   help="separate: direction (cosine) + distance (log L1); product: Huber on the move vector")
     t.add_argument("--projector-from", help="a trained model directory whose projector is kept frozen")
     t.add_argument("--radii", help="radius indices the STA uses, e.g. 0 or 0,1,2 (default all)")
     c = sub.add_parser("check")

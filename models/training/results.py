@@ -7,8 +7,9 @@ writes the tables in the papers' layout.
 Rows (all on test-unseen, avdn convention):
 - the shipped graphs with the oracle commander (questions from the bundle's decoder), the same graphs
   with fixed generic questions, without asking, and the straight / random baselines;
-- ablations (fixed questions, oracle): OTDA off (V_g only), global map off, STA off, STA radii,
-  V_o : V_g ratios. Each ablation is a model trained as the shipped one except for that switch.
+- ablations (fixed questions, oracle): OTDA off (V_g only), global map off, STA off, STA radius 1
+  only, V_o : V_g = 1 : 1. Every ablation model, the table's own "full" row included, is trained
+  the same way (`--ablation-epochs`, fewer than the shipped model's) except for its one switch.
 """
 
 from __future__ import annotations
@@ -48,8 +49,8 @@ def train_variant(work: Path, name: str, args: list[str]) -> Path:
         run([sys.executable, "-m", "training.aerialvla", "train", "--out", out, *args], cwd=ROOT / "models")
     bundle = work / "bundles" / name
     if not (bundle / "manifest.json").is_file():
-        run([sys.executable, "-m", "training.bundle", "--base", "default", "--graphs", out, "--out", bundle,
-             "--plugin", "decision.question_budget=10"], cwd=ROOT / "models")
+        run([sys.executable, "-m", "training.bundle", "--base", "default", "--graphs", out, "--out", bundle],
+            cwd=ROOT / "models")
     return bundle
 
 
@@ -75,7 +76,8 @@ def main(argv=None) -> int:
     ap.add_argument("--work", required=True, type=Path, help="retrain.sh's work directory (vg/, vo/)")
     ap.add_argument("--episodes", type=int, default=50)
     ap.add_argument("--ablation-episodes", type=int, default=50)
-    ap.add_argument("--epochs", type=int, default=10)
+    ap.add_argument("--ablation-epochs", type=int, default=4,
+                    help="epochs of every ablation model (the table's own full row included)")
     ap.add_argument("--out", type=Path, default=None, help="markdown file for the tables")
     ap.add_argument("--skip-ablations", action="store_true")
     args = ap.parse_args(argv)
@@ -85,12 +87,10 @@ def main(argv=None) -> int:
     os.environ.setdefault("AERONAV_PLUGIN_PATH", str(ROOT / "target" / "release" / "deps"))
     t0 = time.time()
     vg, vo = str(work / "vg"), str(work / "vo")
-    common = ["--data", vg, "--epochs", str(args.epochs), "--projector-from", str(work / "round1")]
+    common = ["--data", vg, "--epochs", str(args.ablation_epochs), "--projector-from", str(work / "round1")]
 
-    shipped = work / "bundles" / "shipped"
-    if not (shipped / "manifest.json").is_file():
-        run([sys.executable, "-m", "training.bundle", "--base", "default", "--graphs", ROOT / "models" / "trained",
-             "--out", shipped, "--plugin", "decision.question_budget=10"], cwd=ROOT / "models")
+    # The shipped bundle itself (bash models/setup.sh builds it from models/trained/).
+    shipped = ROOT / "models" / "default"
     n = args.episodes
     main_rows = [
         row("aeronav AerialVLA", evaluate(shipped, evals / "shipped-decoder.json", n, ["--commander", "oracle"]),
@@ -113,9 +113,7 @@ def main(argv=None) -> int:
             ("global map off", "no_map", [*common, "--otda-data", vo, "--ratio", "1:2", "--no-map"]),
             ("STA off", "no_sta", [*common, "--otda-data", vo, "--ratio", "1:2", "--no-sta"]),
             ("STA radius r = 1 only", "radii_1", [*common, "--otda-data", vo, "--ratio", "1:2", "--radii", "0"]),
-            ("STA radii r = 1,2", "radii_12", [*common, "--otda-data", vo, "--ratio", "1:2", "--radii", "0,1"]),
             ("V_o : V_g = 1 : 1", "ratio_1_1", [*common, "--otda-data", vo, "--ratio", "1:1"]),
-            ("V_o : V_g = 2 : 1", "ratio_2_1", [*common, "--otda-data", vo, "--ratio", "2:1"]),
         ]
         ab_rows = []
         for label, name, targs in variants:

@@ -42,7 +42,10 @@ if [ ! -f "$WORK/vg/index.json" ]; then
         --episodes-per-world 6 --noise-m 15 --seed 1 --out "$WORK/vg"
 fi
 stamp "round 1 (V_g)"
-(cd models && "$PY" -m training.aerialvla train --data "$WORK/vg" --epochs "$EPOCHS" --out "$WORK/round1")
+# Round 1 is the behaviour policy that flies V_o; it was trained with the loss on the move vector
+# (the separate direction/distance loss of round 2 came later and is better).
+(cd models && "$PY" -m training.aerialvla train --data "$WORK/vg" --epochs "$EPOCHS" --horizontal-loss product \
+    --out "$WORK/round1")
 (cd models && "$PY" -m training.bundle --base default --graphs "$WORK/round1" --out "$WORK/bundle-round1" \
     --plugin decision.question_budget=10)
 if [ ! -f "$WORK/vo/index.json" ]; then
