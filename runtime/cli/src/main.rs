@@ -3,6 +3,8 @@
 
 mod bench_cmd;
 mod bundle_cmd;
+mod dataset_citynav_cmd;
+mod dataset_cmd;
 mod generate_cmd;
 mod plugins_cmd;
 mod run_cmd;
@@ -39,6 +41,9 @@ enum Command {
     /// Check or describe a model bundle.
     #[command(subcommand)]
     Bundle(bundle_cmd::BundleCommand),
+    /// Write training data for the trainable graphs (features from the runtime's own sessions).
+    #[command(subcommand)]
+    Dataset(dataset_cmd::DatasetCommand),
     /// Generate text with a bundle's language model.
     Generate(generate_cmd::GenerateArgs),
     /// List the plugins found on the search path.
@@ -70,6 +75,7 @@ fn main() -> ExitCode {
         Command::Run(args) => run_cmd::run(args, cli.ort_lib.as_deref()),
         Command::Eval(args) => run_cmd::eval(args, cli.ort_lib.as_deref()),
         Command::Bundle(cmd) => bundle_cmd::run(cmd, cli.ort_lib.as_deref()),
+        Command::Dataset(cmd) => dataset_cmd::run(cmd, cli.ort_lib.as_deref()),
         Command::Generate(args) => generate_cmd::run(args, cli.ort_lib.as_deref()),
         Command::Plugins(PluginsCommand::List { bundle, json }) => {
             plugins_cmd::plugins_list(bundle.as_deref(), *json).map(|()| ExitCode::SUCCESS)

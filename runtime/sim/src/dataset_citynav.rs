@@ -600,7 +600,12 @@ fn draw_case(
                     let d = rng.range(0.0, 3.0);
                     let p = [target[0] + d * a.cos(), target[1] + d * a.sin()];
                     let z = top + rng.range(7.0, 100.0).min(ground + 115.0 - top);
-                    let pose = CityNavPose::new(p[0], p[1], z, rng.range(-3.14159, 3.14159));
+                    let pose = CityNavPose::new(
+                        p[0],
+                        p[1],
+                        z,
+                        rng.range(-std::f64::consts::PI, std::f64::consts::PI),
+                    );
                     let remaining = z - top - STOP_DISTANCE_M;
                     let label = if remaining >= 8.0 { DOWN_X4 } else { DOWN };
                     (pose, label, target, true)
@@ -628,7 +633,12 @@ fn draw_case(
                 if ((z - top).powi(2) + d * d).sqrt() >= STOP_DISTANCE_M {
                     continue;
                 }
-                let pose = CityNavPose::new(p[0], p[1], z, rng.range(-3.14159, 3.14159));
+                let pose = CityNavPose::new(
+                    p[0],
+                    p[1],
+                    z,
+                    rng.range(-std::f64::consts::PI, std::f64::consts::PI),
+                );
                 (pose, STOP, target, true)
             }
         };

@@ -15,14 +15,14 @@ use serde::{Deserialize, Serialize};
 use crate::baselines::{run_baseline_episode, Baseline};
 use crate::{run_episode, CommanderChoice, Result, Scores, SimError};
 
-/// Generic questions a pilot would ask, for evaluations that ask without the decoder
-/// (`--questions fixed`): each one is a kind of question the oracle commander answers
-/// (direction, distance, confirmation, description).
+/// Generic questions a pilot would ask about where to fly, for evaluations that ask without the
+/// decoder (`--questions fixed`); the oracle commander answers each with the direction and the
+/// distance to the goal (or tells the drone to stop when it is there).
 pub const PILOT_QUESTIONS: [&str; 4] = [
     "Which way should I go, and how far is it?",
     "Where is the destination from my current position?",
-    "Am I at the destination yet?",
-    "What does the destination look like?",
+    "How far is the destination, and in which direction?",
+    "Where should I fly next?",
 ];
 
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]

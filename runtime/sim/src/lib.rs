@@ -4,6 +4,7 @@
 //! code does. Used by `aeronav run` / `aeronav eval`, the benchmarks and the end-to-end tests.
 
 pub mod baselines;
+pub mod dataset;
 pub mod dataset_citynav;
 pub mod draw;
 pub mod eval;
