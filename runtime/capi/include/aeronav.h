@@ -469,9 +469,12 @@ enum aeronav_status aeronav_episode_answer(struct aeronav_episode *episode,
  * `start`, `steps` (each step's `pose` and `decision`, with its timings) and `dialogue`
  * (`instruction` and the question/answer `turns`). Numbers the pipeline has none of are null.
  *
+ * Also works on an episode poisoned by an internal error (AERONAV_ERR_PANIC), so that what it
+ * recorded before is never lost.
+ *
  * Ownership: `*out_json` is owned by the episode and valid until the next call on it.
  * Errors: AERONAV_ERR_INVALID_ARGUMENT (NULL or non-live `episode`, NULL `out_json`),
- * AERONAV_ERR_STATE (a poisoned episode), AERONAV_ERR_BUSY.
+ * AERONAV_ERR_BUSY.
  */
 enum aeronav_status aeronav_episode_record_json(struct aeronav_episode *episode,
                                                 const char **out_json);

@@ -118,6 +118,34 @@ pub(crate) fn with_episode<T>(
     body(&mut slot)
 }
 
+/// `with_episode` for reading what the episode recorded, which stays valid even after a panic
+/// poisoned the episode: the record only ever grows by a whole step, after that step succeeded,
+/// so a panic in the middle of a step leaves the steps before it intact, and a host must be able
+/// to read them (what an episode has recorded is never lost).
+pub(crate) fn with_episode_record<T>(
+    key: usize,
+    what: &str,
+    body: impl FnOnce(&mut EpisodeSlot) -> CallResult<T>,
+) -> CallResult<T> {
+    let cell = episode_cell(key, what)?;
+    let mut slot = match cell.try_lock() {
+        Ok(slot) => slot,
+        Err(TryLockError::WouldBlock) => {
+            return Err(Failure::new(
+                AERONAV_ERR_BUSY,
+                format!("{what}: another thread is inside a call on this episode (an episode is used by one thread at a time)"),
+            ))
+        }
+        Err(TryLockError::Poisoned(poisoned)) => poisoned.into_inner(),
+    };
+    if slot.freed {
+        return Err(Failure::argument(format!(
+            "{what}: the episode was freed during this call"
+        )));
+    }
+    body(&mut slot)
+}
+
 pub(crate) enum FreeOutcome {
     Freed,
     Unknown,

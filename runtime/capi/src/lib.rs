@@ -430,9 +430,12 @@ pub unsafe extern "C" fn aeronav_episode_answer(
 /// `start`, `steps` (each step's `pose` and `decision`, with its timings) and `dialogue`
 /// (`instruction` and the question/answer `turns`). Numbers the pipeline has none of are null.
 ///
+/// Also works on an episode poisoned by an internal error (AERONAV_ERR_PANIC), so that what it
+/// recorded before is never lost.
+///
 /// Ownership: `*out_json` is owned by the episode and valid until the next call on it.
 /// Errors: AERONAV_ERR_INVALID_ARGUMENT (NULL or non-live `episode`, NULL `out_json`),
-/// AERONAV_ERR_STATE (a poisoned episode), AERONAV_ERR_BUSY.
+/// AERONAV_ERR_BUSY.
 #[no_mangle]
 pub unsafe extern "C" fn aeronav_episode_record_json(
     episode: *mut aeronav_episode,
@@ -441,7 +444,7 @@ pub unsafe extern "C" fn aeronav_episode_record_json(
     guard("aeronav_episode_record_json", || {
         let key = episode_key(episode)?;
         types::check_out_ptr(out_json, "out_json")?;
-        handles::with_episode(key, "episode", |slot| {
+        handles::with_episode_record(key, "episode", |slot| {
             let json = serde_json::to_string(slot.episode.record()).map_err(|e| {
                 Failure::new(AERONAV_ERR_PANIC, format!("serialising the record: {e}"))
             })?;
@@ -479,6 +482,18 @@ pub mod testing {
         f: impl FnOnce() -> R,
     ) -> Option<R> {
         handles::with_episode(episode as usize, "episode", |_slot| Ok(f())).ok()
+    }
+
+    /// Poisons `episode` exactly as a panic inside a call on it does (the panic is caught here),
+    /// so that tests can check what a host can still do with such an episode. `false` if the
+    /// handle is not live or is in use.
+    pub fn poison_episode(episode: *mut aeronav_episode) -> bool {
+        std::panic::catch_unwind(|| {
+            let _ = handles::with_episode(episode as usize, "episode", |_slot| -> CallResult {
+                panic!("poisoned on purpose by a test")
+            });
+        })
+        .is_err()
     }
 }
 

@@ -353,6 +353,101 @@ fn step_rejects_each_bad_argument_and_leaves_the_episode_usable() {
     aeronav_navigator_free(nav);
 }
 
+fn record_steps(ep: *mut aeronav_episode) -> Vec<serde_json::Value> {
+    let mut json: *const c_char = null();
+    expect_status(
+        unsafe { aeronav_episode_record_json(ep, &mut json) },
+        AERONAV_OK,
+        &[],
+    );
+    let record: serde_json::Value = serde_json::from_str(&opt_str(json).unwrap()).unwrap();
+    record["steps"].as_array().unwrap().clone()
+}
+
+#[test]
+fn a_failed_step_mid_episode_keeps_the_record_of_the_steps_before_it() {
+    let tmp = tempfile::tempdir().unwrap();
+    let nav = open_navigator(&long_tiny(&tmp, 10), |_| {});
+    let mut p = pose(0.0, 0.0, 50.0, 0.0);
+    let ep = begin(nav, "fly north", p);
+    let img = TestImage::new(40, 40, 0, 4);
+    let mut d = empty_decision();
+    for k in 0..3 {
+        let s = unsafe { aeronav_episode_step(ep, &img.view(), &p, &mut d) };
+        expect_status(s, AERONAV_OK, &[]);
+        assert_eq!((d.action, d.step), (AERONAV_ACTION_MOVE, k));
+        p = d.target;
+    }
+    let before = record_steps(ep);
+    assert_eq!(before.len(), 3);
+    unsafe {
+        let mut nan = p;
+        nan.yaw_deg = f64::NAN;
+        let s = aeronav_episode_step(ep, &img.view(), &nan, &mut d);
+        expect_status(s, AERONAV_ERR_INVALID_INPUT, &["pose.yaw_deg", "finite"]);
+        let mut short = img.view();
+        short.size -= 1;
+        let s = aeronav_episode_step(ep, &short, &p, &mut d);
+        expect_status(s, AERONAV_ERR_INVALID_INPUT, &["view", "bytes"]);
+        // A grey (1 byte per pixel) buffer passed as RGB8 is too short for its geometry.
+        let grey = vec![128u8; 40 * 40];
+        let mut wrong_format = img.view();
+        wrong_format.data = grey.as_ptr();
+        wrong_format.size = grey.len();
+        let s = aeronav_episode_step(ep, &wrong_format, &p, &mut d);
+        expect_status(
+            s,
+            AERONAV_ERR_INVALID_INPUT,
+            &["at least 4800 bytes for 40×40 RGB8", "found 1600 bytes"],
+        );
+    }
+    assert_eq!(
+        record_steps(ep),
+        before,
+        "the failed calls neither lost nor added steps"
+    );
+    let s = unsafe { aeronav_episode_step(ep, &img.view(), &p, &mut d) };
+    expect_status(s, AERONAV_OK, &[]);
+    assert_eq!(d.step, 3, "the episode goes on where it was");
+    let after = record_steps(ep);
+    assert_eq!(after.len(), 4);
+    assert_eq!(after[..3], before[..]);
+    aeronav_episode_free(ep);
+    aeronav_navigator_free(nav);
+}
+
+#[test]
+fn a_poisoned_episode_still_gives_its_record_and_refuses_everything_else() {
+    let tmp = tempfile::tempdir().unwrap();
+    let nav = open_navigator(&long_tiny(&tmp, 10), |_| {});
+    let mut p = pose(0.0, 0.0, 50.0, 0.0);
+    let ep = begin(nav, "fly north", p);
+    let img = TestImage::new(40, 40, 0, 6);
+    let mut d = empty_decision();
+    for _ in 0..2 {
+        let s = unsafe { aeronav_episode_step(ep, &img.view(), &p, &mut d) };
+        expect_status(s, AERONAV_OK, &[]);
+        p = d.target;
+    }
+    let before = record_steps(ep);
+    assert_eq!(before.len(), 2);
+    // What an internal error (a panic caught at the boundary, AERONAV_ERR_PANIC) leaves behind.
+    assert!(aeronav::testing::poison_episode(ep));
+    let s = unsafe { aeronav_episode_step(ep, &img.view(), &p, &mut d) };
+    expect_status(s, AERONAV_ERR_STATE, &["poisoned"]);
+    let text = cstring("north");
+    let s = unsafe { aeronav_episode_answer(ep, text.as_ptr()) };
+    expect_status(s, AERONAV_ERR_STATE, &["poisoned"]);
+    assert_eq!(
+        record_steps(ep),
+        before,
+        "the record of a poisoned episode is still readable"
+    );
+    aeronav_episode_free(ep);
+    assert_eq!(last_error(), "", "a poisoned episode can be freed");
+    aeronav_navigator_free(nav);
+}
+
 #[test]
 fn decisions_carry_the_pipeline_estimates_and_timings() {
     let tmp = tempfile::tempdir().unwrap();

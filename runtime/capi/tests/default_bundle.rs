@@ -99,3 +99,50 @@ fn questions_are_asked_answered_once_and_redecided() {
     aeronav_episode_free(ep);
     aeronav_navigator_free(nav);
 }
+
+#[test]
+fn an_answer_that_is_not_utf8_is_refused_and_a_one_megabyte_answer_is_accepted() {
+    let tmp = tempfile::tempdir().unwrap();
+    let asking = derived_bundle(&bundle("default"), &tmp.path().join("default"), |m| {
+        never_stop_early(m, 1);
+        pnaq_config(m).insert("ask_threshold".into(), 0.0.into());
+    });
+    let variants = cstring("decoder=q4");
+    let nav = open_navigator(&asking, |p| p.variants = variants.as_ptr());
+    let p = pose(0.0, 0.0, 80.0, 0.0);
+    let ep = begin(nav, "Fly to the stadium north of the river.", p);
+    let img = TestImage::new(224, 224, 0, 5);
+    let d = step(ep, &img, p);
+    assert_eq!(d.action, AERONAV_ACTION_ASK);
+
+    let latin1 = b"nach Norden, dann \xfcber den Fluss\0";
+    let s = unsafe { aeronav_episode_answer(ep, latin1.as_ptr() as *const c_char) };
+    expect_status(
+        s,
+        AERONAV_ERR_INVALID_INPUT,
+        &["answer_utf8", "UTF-8", "byte 18"],
+    );
+    // The refused answer left the question pending: a good answer is still accepted, and a 1 MB
+    // one (far beyond the text encoder's context) is one.
+    let long = "Keep north past the river, then look for the oval stadium roof. ".repeat(16_000);
+    assert!(long.len() > 1_000_000);
+    expect_status(answer(ep, &long), AERONAV_OK, &[]);
+    let d = step(ep, &img, p);
+    assert_eq!((d.action, d.step), (AERONAV_ACTION_MOVE, 0));
+    let d = step(ep, &img, d.target);
+    assert_eq!(d.action, AERONAV_ACTION_STOP);
+
+    let mut json: *const c_char = null();
+    expect_status(
+        unsafe { aeronav_episode_record_json(ep, &mut json) },
+        AERONAV_OK,
+        &[],
+    );
+    let record: serde_json::Value = serde_json::from_str(&opt_str(json).unwrap()).unwrap();
+    let turns = record["dialogue"]["turns"].as_array().unwrap();
+    assert_eq!(turns.len(), 1);
+    assert_eq!(turns[0]["answer"].as_str().unwrap().len(), long.len());
+    assert_eq!(record["steps"].as_array().unwrap().len(), 3);
+    aeronav_episode_free(ep);
+    aeronav_navigator_free(nav);
+}
