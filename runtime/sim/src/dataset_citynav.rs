@@ -1085,8 +1085,12 @@ mod tests {
     #[test]
     fn synthetic_cases_satisfy_their_geometry() {
         let split = SplitOptions::default();
-        let episodes = generate_split(Split::Train, 3, &split).unwrap();
-        let ep = &episodes[0];
+        let episodes = generate_split(Split::Train, 6, &split).unwrap();
+        // C1/C2 need a landmark to head for.
+        let ep = episodes
+            .iter()
+            .find(|e| !e.landmark_ids.is_empty())
+            .expect("an episode with a landmark");
         let world = World::generate(ep.world_seed().unwrap(), &split.world_config).unwrap();
         let target = [ep.target.position[0], ep.target.position[1]];
         let top = ep.target.position[2];
