@@ -87,7 +87,9 @@ class Bundle:
         so.execution_mode = ort.ExecutionMode.ORT_SEQUENTIAL
         so.graph_optimization_level = LEVELS[spec.get("optimization_level") or "all"]
         so.add_session_config_entry("session.intra_op.allow_spinning", INTRA_OP_SPINNING)
-        if GLOBAL_POOL and threads == DEFAULT_INTRA_THREADS:
+        if GLOBAL_POOL:
+            # Python's binding refuses a session with its own pool once the global pool exists, so
+            # a graph with another `intra_threads` shares it here (no bundle of ours sets one).
             so.use_per_session_threads = False
         path = os.path.join(self.dir, spec["file"])
         return ort.InferenceSession(path, so, providers=["CPUExecutionProvider"]), spec
@@ -786,7 +788,8 @@ class CityNav:
         if was_reset:
             self.features.clear()
         self.features.append(current.reshape(2, d))
-        del self.features[max(len(history_tokens), 1) :]
+        # A sliding history keeps the newest entries, as the token history does.
+        del self.features[: max(len(self.features) - max(len(history_tokens), 1), 0)]
         self.queue.extend(primitives)
         self.token = text
         p = self.queue.popleft() if self.queue else 0
@@ -990,6 +993,7 @@ def cmd_flops(args):
         feeds[inp.name] = np.zeros(shape, dtype=dtype) if dtype != np.float32 else (
             np.random.default_rng(0).standard_normal(shape).astype(np.float32))
     so = ort.SessionOptions()
+    so.use_per_session_threads = not GLOBAL_POOL
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_DISABLE_ALL
     sess = ort.InferenceSession(model.SerializeToString(), so, providers=["CPUExecutionProvider"])
     values = dict(zip(wanted, sess.run(wanted, feeds)))
@@ -1037,6 +1041,7 @@ def cmd_peak(args):
     model = helper.make_model(graph, opset_imports=[helper.make_opsetid("", 17)])
     model.ir_version = 8
     so = ort.SessionOptions()
+    so.use_per_session_threads = not GLOBAL_POOL
     so.intra_op_num_threads = 2
     so.inter_op_num_threads = 1
     so.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL

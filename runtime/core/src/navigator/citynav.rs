@@ -260,7 +260,12 @@ impl EpisodeState {
             self.history_features.clear();
         }
         self.history_features.push(current);
-        self.history_features.truncate(len.max(1));
+        // A sliding history keeps the newest entries, as the plugin's token history does.
+        let keep = len.max(1);
+        if self.history_features.len() > keep {
+            let excess = self.history_features.len() - keep;
+            self.history_features.drain(..excess);
+        }
         self.queue.extend(primitives);
         self.token = Some(text);
         let p = self.queue.pop_front().unwrap_or(0);
