@@ -1,6 +1,7 @@
 //! Test fixture written against the raw ABI (no SDK): a plugin whose `process` returns malformed
 //! outputs, chosen by its configuration (`{"bad": "byte_len" | "dtype" | "null_list" |
-//! "duplicate" | "null_name" | "status"}`), to show that the host validates what plugins return.
+//! "duplicate" | "null_name" | "status" | "nan" | "infinity"}`), to show that the host validates
+//! what plugins return.
 
 use aeronav_plugin_sdk::abi::ffi;
 use std::ffi::{c_char, c_void};
@@ -12,13 +13,15 @@ struct Instance {
     outputs: [ffi::Tensor; 2],
 }
 
-const MODES: [&str; 6] = [
+const MODES: [&str; 8] = [
     "byte_len",
     "dtype",
     "null_list",
     "duplicate",
     "null_name",
     "status",
+    "nan",
+    "infinity",
 ];
 
 unsafe extern "C" fn create(
@@ -86,6 +89,8 @@ unsafe extern "C" fn process(
         "dtype" => inst.outputs[0].dtype = 42,
         "null_name" => inst.outputs[0].name = std::ptr::null(),
         "duplicate" => n = 2,
+        "nan" => inst.data[1] = f32::NAN,
+        "infinity" => inst.data[0] = f32::NEG_INFINITY,
         "null_list" => {
             *outputs = std::ptr::null();
             *n_outputs = 1;

@@ -363,10 +363,36 @@ impl PluginInstance {
             if views.iter().any(|w: &TensorView<'_>| w.name == v.name) {
                 return Err(malformed(format!("`{}`", v.name), "returned twice".into()));
             }
+            if let Some(problem) = non_finite(&v) {
+                return Err(malformed(format!("`{}`", v.name), problem));
+            }
             views.push(v);
         }
         Ok(Outputs { views, info })
     }
+}
+
+/// The first NaN or infinite element of a floating-point output, described. A plugin's floats feed
+/// graphs and flight targets, where a NaN would travel silently (a NaN waypoint, a NaN feature that
+/// poisons every later attention score), so the host refuses them at the boundary, naming the
+/// tensor and the element.
+fn non_finite(v: &TensorView<'_>) -> Option<String> {
+    fn first_bad<T: Copy + Into<f64>>(data: &[T]) -> Option<(usize, f64)> {
+        data.iter()
+            .map(|&x| x.into())
+            .enumerate()
+            .find(|(_, x)| !x.is_finite())
+    }
+    let bad = match v.dtype {
+        DType::F32 => v.as_slice::<f32>().ok().and_then(first_bad),
+        DType::F64 => v.as_slice::<f64>().ok().and_then(first_bad),
+        _ => None,
+    }?;
+    let (index, value) = bad;
+    Some(format!(
+        "element {index} of {} is {value}; plugin outputs must be finite",
+        v.describe()
+    ))
 }
 
 impl Drop for PluginInstance {

@@ -240,6 +240,14 @@ fn outputs_that_break_the_abi_are_caught_by_the_host() {
             "status",
             "process failed with unknown status 77: something odd happened",
         ),
+        (
+            "nan",
+            "malformed output `values`: element 1 of f32 [2] is NaN; plugin outputs must be finite",
+        ),
+        (
+            "infinity",
+            "malformed output `values`: element 0 of f32 [2] is -inf; plugin outputs must be finite",
+        ),
     ];
     for (mode, expected) in cases {
         let spec = PluginSpec {
