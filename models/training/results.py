@@ -23,7 +23,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
-AERONAV = ROOT / "target" / "release" / "aeronav"
+# The binary under test: AERONAV_BIN, else the workspace's release build.
+AERONAV = Path(os.environ.get("AERONAV_BIN", ROOT / "target" / "release" / "aeronav"))
 
 
 def run(cmd: list[str], **kw) -> None:

@@ -47,7 +47,7 @@ stamp "round 1 (V_g)"
 (cd models && "$PY" -m training.aerialvla train --data "$WORK/vg" --epochs "$EPOCHS" --horizontal-loss product \
     --out "$WORK/round1")
 (cd models && "$PY" -m training.bundle --base default --graphs "$WORK/round1" --out "$WORK/bundle-round1" \
-    --plugin decision.question_budget=10)
+    --plugin decision.question_budget=10 --plugin decision.stop_threshold=0.5)
 if [ ! -f "$WORK/vo/index.json" ]; then
     stamp "V_o: $EPISODES_VO episodes flown by the round-1 navigator"
     "$AERONAV" dataset aerialvla --bundle "$WORK/bundle-round1" --behaviour policy --episodes "$EPISODES_VO" \
