@@ -3,9 +3,10 @@
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use aeronav_core::bundle::{Bundle, LoadOptions};
+use aeronav_core::bundle::{Bundle, LoadOptions, Problem};
 use aeronav_core::contract::format_shape;
 use aeronav_core::manifest::TensorSpec;
+use aeronav_plugin_host::{PluginSearchPath, PluginSpec};
 use clap::Subcommand;
 use serde_json::json;
 
@@ -49,6 +50,7 @@ fn verify(dir: &Path, ort_lib: Option<&Path>) -> Result<ExitCode, Box<dyn std::e
         ..LoadOptions::default()
     };
     let problems = bundle.verify(&options);
+    print_inventory(&bundle, &problems);
     if problems.is_empty() {
         let m = &bundle.manifest;
         let variants: usize = m.variants.values().map(|v| v.len()).sum();
@@ -67,6 +69,82 @@ fn verify(dir: &Path, ort_lib: Option<&Path>) -> Result<ExitCode, Box<dyn std::e
         }
         eprintln!("bundle {}: {} problem(s)", dir.display(), problems.len());
         Ok(ExitCode::FAILURE)
+    }
+}
+
+/// One line per file and plugin the bundle pins or names, with its sha256 and what verification
+/// found: so that an operator sees exactly what would be loaded, not only that it checked.
+fn print_inventory(bundle: &Bundle, problems: &[Problem]) {
+    let failed = |file: &str| problems.iter().any(|p| p.file.as_deref() == Some(file));
+    let status = |file: &str| {
+        if failed(file) {
+            "FAILED (see below)"
+        } else if problems.is_empty() {
+            "sha256 pinned and matching, loaded and checked"
+        } else {
+            "not refused (verification stopped at the problems below)"
+        }
+    };
+    let m = &bundle.manifest;
+    let graphs = m
+        .graphs
+        .iter()
+        .map(|(r, g)| (r.clone(), g))
+        .chain(m.variants.iter().flat_map(|(r, vs)| {
+            vs.iter()
+                .map(move |(v, g)| (format!("{r} (variant {v})"), g))
+        }));
+    for (label, g) in graphs {
+        println!(
+            "graph {label}: {} sha256 {}: {}",
+            g.file,
+            g.sha256,
+            status(&g.file)
+        );
+        for d in &g.data_files {
+            println!(
+                "graph {label} data: {} sha256 {}: {}",
+                d.file,
+                d.sha256,
+                status(&d.file)
+            );
+        }
+    }
+    for (name, t) in &m.tokenizers {
+        println!(
+            "tokenizer {name}: {} sha256 {}: {}",
+            t.file,
+            t.sha256,
+            status(&t.file)
+        );
+    }
+    for f in &m.files {
+        println!("file {}: sha256 {}: {}", f.file, f.sha256, status(&f.file));
+    }
+    // Plugins are looked up as the navigator looks them up: the bundle directory, the binary's
+    // directory, AERONAV_PLUGIN_PATH, nothing else.
+    let search = PluginSearchPath::new(Some(&bundle.dir));
+    for (kind, entry) in &m.plugins {
+        let opened = PluginSpec::from_manifest_entry(kind, entry)
+            .and_then(|spec| search.open(&spec).map(|lib| (lib, spec)));
+        match opened {
+            Ok((lib, spec)) => {
+                let info = lib.info();
+                let pin = match &spec.sha256 {
+                    Some(_) => "sha256 pinned and matching",
+                    None => "sha256 not pinned by the manifest",
+                };
+                println!(
+                    "plugin {kind}: {} {} (ABI {}) from {} sha256 {}: {pin}",
+                    info.id,
+                    info.version,
+                    info.abi_version,
+                    info.path.display(),
+                    info.sha256
+                );
+            }
+            Err(e) => println!("plugin {kind}: FAILED: {e}"),
+        }
     }
 }
 

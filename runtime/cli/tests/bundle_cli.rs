@@ -396,3 +396,116 @@ fn inspect_lists_roles_and_contracts_as_json() {
     assert!(vision["bytes"].as_u64().unwrap() > 1000);
     assert_eq!(graphs.len(), 7);
 }
+
+/// A copy of the tiny bundle whose `sta.onnx` is replaced by `bytes`, re-pinned so that the file
+/// gets past the sha256 check and reaches ONNX Runtime.
+fn with_sta_graph(bytes: &[u8]) -> tempfile::TempDir {
+    let tmp = copy_of_tiny();
+    std::fs::write(tmp.path().join("sta.onnx"), bytes).unwrap();
+    let sha = sha256_hex(bytes);
+    edit_manifest(tmp.path(), |m| m["graphs"]["sta"]["sha256"] = sha.into());
+    tmp
+}
+
+#[test]
+fn truncated_and_corrupt_graph_files_are_reported_by_onnx_runtime() {
+    let original = std::fs::read(tiny_bundle().join("sta.onnx")).unwrap();
+    let truncated = original[..original.len() / 2].to_vec();
+    let mut corrupt = original.clone();
+    for b in corrupt.iter_mut().skip(8).take(56) {
+        *b = 0xff;
+    }
+    for (what, bytes) in [("truncated", &truncated), ("corrupt", &corrupt)] {
+        let out = verify(with_sta_graph(bytes).path());
+        assert!(!out.status.success(), "{what}");
+        let err = stderr(&out);
+        assert!(
+            err.contains("role sta: file sta.onnx: ONNX Runtime cannot load the graph"),
+            "{what}: {err}"
+        );
+        assert!(err.contains("1 problem(s)"), "{what}: {err}");
+    }
+    // Unpinned again (the manifest's original sha256), the same truncated file never reaches ONNX
+    // Runtime: it is refused by its hash.
+    let tmp = copy_of_tiny();
+    std::fs::write(tmp.path().join("sta.onnx"), &truncated).unwrap();
+    let err = stderr(&verify(tmp.path()));
+    assert!(
+        err.contains("role sta: file sta.onnx: sha256 mismatch") && !err.contains("ONNX Runtime"),
+        "{err}"
+    );
+}
+
+#[test]
+fn verify_lists_every_graph_tokenizer_and_plugin_with_its_sha256() {
+    let tmp = copy_of_tiny();
+    let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
+    let hstf = exe.parent().unwrap().join("deps/libaeronav_hstf.so");
+    let hstf_sha = sha256_hex(&std::fs::read(&hstf).unwrap());
+    edit_manifest(tmp.path(), |m| {
+        m["plugins"]["map_builder"]["sha256"] = hstf_sha.clone().into()
+    });
+    let out = verify(tmp.path());
+    assert!(out.status.success(), "{}", stderr(&out));
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(tmp.path().join("manifest.json")).unwrap())
+            .unwrap();
+    let graphs = manifest["graphs"].as_object().unwrap();
+    assert_eq!(graphs.len(), 7);
+    for (role, g) in graphs {
+        let line = format!(
+            "graph {role}: {} sha256 {}: sha256 pinned and matching, loaded and checked",
+            g["file"].as_str().unwrap(),
+            g["sha256"].as_str().unwrap()
+        );
+        assert!(stdout.contains(&line), "{line}\n{stdout}");
+    }
+    let tok = &manifest["tokenizers"]["text"];
+    assert!(stdout.contains(&format!(
+        "tokenizer text: text_tokenizer.json sha256 {}: sha256 pinned and matching",
+        tok["sha256"].as_str().unwrap()
+    )));
+    assert!(
+        stdout.contains(&format!(
+            "plugin map_builder: aeronav.hstf 0.1.0 (ABI 1) from {} sha256 {hstf_sha}: sha256 pinned and matching",
+            hstf.display()
+        )),
+        "{stdout}"
+    );
+    for (kind, id) in [
+        ("history_cropper", "aeronav.sta"),
+        ("decision", "aeronav.pnaq"),
+        ("action_grouping", "aeronav.action_grouping"),
+    ] {
+        let line = stdout
+            .lines()
+            .find(|l| l.starts_with(&format!("plugin {kind}: {id} ")))
+            .unwrap_or_else(|| panic!("{kind}\n{stdout}"));
+        assert!(
+            line.ends_with(": sha256 not pinned by the manifest"),
+            "{line}"
+        );
+        assert!(
+            line.contains(" sha256 ") && line.contains("/deps/lib"),
+            "{line}"
+        );
+    }
+    assert!(stdout.contains("OK (7 graphs"), "{stdout}");
+
+    // A wrong pin: the plugin line says so, and the library is never loaded.
+    edit_manifest(tmp.path(), |m| {
+        m["plugins"]["map_builder"]["sha256"] = "ab".repeat(32).into()
+    });
+    let out = verify(tmp.path());
+    assert!(!out.status.success());
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    let line = stdout
+        .lines()
+        .find(|l| l.starts_with("plugin map_builder: FAILED"))
+        .unwrap_or_else(|| panic!("{stdout}"));
+    assert!(
+        line.contains("sha256 mismatch") && line.contains("the library was not loaded"),
+        "{line}"
+    );
+}
