@@ -224,7 +224,25 @@ impl EpisodeState {
         let temporal = out
             .tensor::<i64>("temporal_index", &[Dim::Any])
             .map_err(|e| plugin_err("history_cropper", e))?;
-        let steps = q_shape.dims()[0];
+        let (qd, cd, md) = (q_shape.dims(), c_shape.dims(), m_shape.dims());
+        let crops_ok = qd.len() == 3
+            && qd[2] == d
+            && cd.len() == 3
+            && cd[0] == qd[0]
+            && cd[2] == d
+            && md.len() == 3
+            && md[0] == qd[0]
+            && md[2] == cd[1]
+            && temporal.len() == qd[0];
+        if !crops_ok {
+            return Err(malformed(
+                "history_cropper",
+                "step_tokens / crop_tokens / crop_mask / temporal_index",
+                &format!("[T, Nq, {d}], [T, N, {d}], [T, J, N] and [T] with one T"),
+                format!("{qd:?}, {cd:?}, {md:?}, [{}]", temporal.len()),
+            ));
+        }
+        let steps = qd[0];
         let inputs = if steps > 0 {
             let idx: Vec<i64> = temporal
                 .iter()
@@ -411,6 +429,30 @@ impl EpisodeState {
             .tensor::<i64>("tile_grid", &[Dim::Exact(2)])
             .map_err(e)?;
         let (g_shape, global) = out.array::<u8>("global_view").map_err(e)?;
+        let td = tile_shape.dims();
+        let tiles_ok = td.len() == 4
+            && td[1] == td[2]
+            && td[1] > 0
+            && td[3] == 3
+            && grid.iter().all(|&g| g >= 0)
+            && (grid[0] * grid[1]) as usize == td[0];
+        if !tiles_ok {
+            return Err(malformed(
+                "map_builder",
+                "tiles",
+                "u8 [rows·cols, T, T, 3] with rows·cols from `tile_grid`",
+                format!("{td:?} with tile_grid {grid:?}"),
+            ));
+        }
+        let gd = g_shape.dims();
+        if gd.len() != 3 || gd[2] != 3 || gd[0] == 0 || gd[1] == 0 {
+            return Err(malformed(
+                "map_builder",
+                "global_view",
+                "u8 [H, W, 3]",
+                format!("{gd:?}"),
+            ));
+        }
         let gfw = out
             .tensor::<f64>("grid_from_world", &[Dim::Exact(2), Dim::Exact(3)])
             .map_err(e)?;
@@ -489,10 +531,11 @@ impl EpisodeState {
             obs.pose.yaw_deg.rem_euclid(360.0),
             progress * 100.0
         );
+        let shown = prompt_dialogue(dialogue);
         let user = sh
             .question_prompt
-            .replace("{instruction}", dialogue.instruction.trim())
-            .replace("{dialogue}", &dialogue.transcript())
+            .replace("{instruction}", shown.instruction.trim())
+            .replace("{dialogue}", &shown.transcript())
             .replace("{situation}", &situation);
         let prompt = generator.chat_prompt(&[ChatMessage::new("user", &user)])?;
         let out = generator.generate(
@@ -507,6 +550,35 @@ impl EpisodeState {
 }
 
 /// The first line of the generated text, without a speaker label or quotes.
+/// A plugin output whose shape the pipeline cannot use: an error naming the plugin and tensor
+/// (indexing it would panic).
+fn malformed(kind: &str, tensor: &str, expected: &str, found: String) -> Error {
+    Error::Plugin(format!(
+        "{kind}: malformed output `{tensor}`: expected {expected}, found {found}"
+    ))
+}
+
+/// The dialogue as the question prompt shows it: the newest turns and every utterance cut to a
+/// length, so that a long or huge dialogue cannot push the chat template and the instruction out
+/// of the decoder's context (the generator would drop the oldest tokens).
+fn prompt_dialogue(dialogue: &Dialogue) -> Dialogue {
+    const TURNS: usize = 4;
+    const CHARS: usize = 400;
+    let cut = |s: &str, n: usize| s.chars().take(n).collect::<String>();
+    let skip = dialogue.turns.len().saturating_sub(TURNS);
+    Dialogue {
+        instruction: cut(&dialogue.instruction, 4 * CHARS),
+        turns: dialogue.turns[skip..]
+            .iter()
+            .map(|t| crate::dialogue::Turn {
+                question: cut(&t.question, CHARS),
+                answer: cut(&t.answer, CHARS),
+                step: t.step,
+            })
+            .collect(),
+    }
+}
+
 pub(crate) fn clean_question(text: &str) -> String {
     let line = text
         .lines()
@@ -563,6 +635,27 @@ mod tests {
             "Which roof is it?"
         );
         assert_eq!(clean_question(""), "Where should I fly next?");
+    }
+
+    #[test]
+    fn the_question_prompt_shows_the_newest_turns_cut_to_length() {
+        let mut d = Dialogue::new("fly north");
+        for k in 0..6 {
+            d.turns.push(crate::dialogue::Turn {
+                question: format!("q{k}"),
+                answer: if k == 5 {
+                    "x".repeat(1 << 20)
+                } else {
+                    format!("a{k}")
+                },
+                step: k,
+            });
+        }
+        let shown = prompt_dialogue(&d);
+        assert_eq!(shown.turns.len(), 4);
+        assert_eq!(shown.turns[0].question, "q2");
+        assert_eq!(shown.turns[3].answer.chars().count(), 400);
+        assert_eq!(shown.instruction, "fly north");
     }
 
     #[test]
