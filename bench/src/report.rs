@@ -118,7 +118,8 @@ pub struct ColdStartResult {
     pub python: Option<ColdSummary>,
     pub cold_start_ratio: Option<f64>,
     pub peak_rss_ratio: Option<f64>,
-    /// sha256 of every pinned bundle file (what `Bundle::load` does first), page cache warm.
+    /// sha256 of the files the AerialVLA navigator loads, asking off (what `Bundle::load` does
+    /// first), page cache warm.
     pub aeronav_bundle_verify_ms: f64,
 }
 
@@ -328,7 +329,7 @@ impl Report {
             }
             let _ = writeln!(
                 s,
-                "\nRatios aeronav / Python: cold start {}, peak RSS {}. aeronav verifies the sha256 of every pinned bundle file at load: {:.0} ms of its opening (page cache warm).",
+                "\nRatios aeronav / Python: cold start {}, peak RSS {}. aeronav verifies the sha256 of the files it loads before loading them: {:.0} ms of its opening (page cache warm).",
                 opt(c.cold_start_ratio, 2),
                 opt(c.peak_rss_ratio, 2),
                 c.aeronav_bundle_verify_ms

@@ -9,7 +9,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Instant;
 
-use aeronav_core::bundle::{Bundle, DEFAULT_INTRA_THREADS};
+use aeronav_core::bundle::{pipeline_roles, Bundle, LoadOptions, DEFAULT_INTRA_THREADS};
 use aeronav_core::image::ImageView;
 use aeronav_core::navigator::PipelineKind;
 
@@ -337,8 +337,14 @@ fn cold_start(
     for s in ours.iter().chain(&theirs) {
         crate::replay::require_no_mismatch("cold-start child", &s.mismatches)?;
     }
+    // What the child's navigator hashes when it opens: the files of the graphs it loads.
+    let load = LoadOptions {
+        ort_library: opts.ort_lib.clone(),
+        roles: Some(pipeline_roles("aerialvla", false)),
+        ..LoadOptions::default()
+    };
     let t0 = Instant::now();
-    let problems = Bundle::open(&opts.bundle)?.verify_files();
+    let problems = Bundle::open(&opts.bundle)?.verify_for_load(&load);
     let verify_ms = t0.elapsed().as_secs_f64() * 1e3;
     if !problems.is_empty() {
         return Err(BenchError::invalid(

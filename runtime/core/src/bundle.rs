@@ -37,6 +37,29 @@ pub struct LoadOptions {
     pub roles: Option<BTreeSet<String>>,
 }
 
+/// The graph roles a pipeline (by its manifest name, `aerialvla` or `citynav`) runs: what a
+/// navigator loads. The decoder (the largest graph by far) only when it writes questions.
+pub fn pipeline_roles(pipeline: &str, decoder: bool) -> BTreeSet<String> {
+    let roles: &[&str] = match pipeline {
+        "aerialvla" => &[
+            "vision",
+            "map_vision",
+            "projector",
+            "sta",
+            "text_encoder",
+            "policy",
+            "heads",
+        ],
+        "citynav" => &["vision", "projector", "text_encoder", "citynav_policy"],
+        _ => &[],
+    };
+    let mut out: BTreeSet<String> = roles.iter().map(|r| r.to_string()).collect();
+    if decoder && pipeline == "aerialvla" {
+        out.insert("decoder".into());
+    }
+    out
+}
+
 /// One problem found in a bundle. `Display` gives the one-line form `bundle verify` prints.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Problem {
@@ -231,11 +254,27 @@ impl Bundle {
         problems
     }
 
-    /// What loading checks before anything is handed to ONNX Runtime: the whole manifest against
-    /// the role contracts, and the sha256 of the files that will be read — the chosen graphs' (with
-    /// their external data), the tokenizers and the manifest's `files`. Graphs that are not loaded
-    /// (other variants, roles the caller does not use) are left to `bundle verify`.
-    fn verify_for_load(&self, choices: &[GraphChoice]) -> Vec<Problem> {
+    /// What [`Bundle::load`] checks before anything is handed to ONNX Runtime: the whole manifest
+    /// against the role contracts, and the sha256 of the files that will be read — the graphs
+    /// `options` selects (with their external data), the tokenizers and the manifest's `files`.
+    /// Graphs that are not loaded (other variants, roles the caller does not use) are left to
+    /// `bundle verify`.
+    pub fn verify_for_load(&self, options: &LoadOptions) -> Vec<Problem> {
+        let (choices, mut problems) = self.chosen_graphs(options);
+        problems.extend(self.verify_choices(&choices));
+        problems
+    }
+
+    /// The graphs `options` selects (variants, roles) and the problems of the selection.
+    fn chosen_graphs(&self, options: &LoadOptions) -> (Vec<GraphChoice>, Vec<Problem>) {
+        let (mut choices, problems) = self.graph_choices(&options.variants);
+        if let Some(roles) = &options.roles {
+            choices.retain(|c| roles.contains(&c.role));
+        }
+        (choices, problems)
+    }
+
+    fn verify_choices(&self, choices: &[GraphChoice]) -> Vec<Problem> {
         let mut problems = self.check_manifest();
         for c in choices {
             self.check_graph_files(&c.role, c.variant.as_deref(), &c.spec, &mut problems);
@@ -454,11 +493,8 @@ impl Bundle {
 
     /// Verifies the bundle and opens one session per selected graph.
     pub fn load(self, options: &LoadOptions) -> Result<LoadedBundle> {
-        let (mut choices, mut selection) = self.graph_choices(&options.variants);
-        if let Some(roles) = &options.roles {
-            choices.retain(|c| roles.contains(&c.role));
-        }
-        let mut problems = self.verify_for_load(&choices);
+        let (choices, mut selection) = self.chosen_graphs(options);
+        let mut problems = self.verify_choices(&choices);
         problems.append(&mut selection);
         if !problems.is_empty() {
             return Err(self.invalid(problems));
@@ -683,6 +719,22 @@ mod tests {
 
     fn roles(list: &[&str]) -> Option<BTreeSet<String>> {
         Some(list.iter().map(|r| r.to_string()).collect())
+    }
+
+    #[test]
+    fn pipelines_load_their_own_graphs_and_the_decoder_only_to_ask() {
+        let aerial = pipeline_roles("aerialvla", false);
+        assert!(
+            aerial.contains("vision") && aerial.contains("heads") && !aerial.contains("decoder")
+        );
+        assert!(!aerial.contains("citynav_policy"));
+        assert!(pipeline_roles("aerialvla", true).contains("decoder"));
+        let city = pipeline_roles("citynav", true);
+        assert_eq!(
+            city.iter().map(String::as_str).collect::<Vec<_>>(),
+            ["citynav_policy", "projector", "text_encoder", "vision"]
+        );
+        assert!(pipeline_roles("nosuch", true).is_empty());
     }
 
     #[test]

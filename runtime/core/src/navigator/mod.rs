@@ -270,7 +270,13 @@ impl Navigator {
                     "field `pipelines.{pipeline}`: expected the pipeline's parameters, found none"
                 ),
             })?;
-        let loaded = Arc::new(bundle.load(&options.load)?);
+        // Only the graphs this pipeline runs: the decoder only when it writes the questions.
+        let mut load = options.load.clone();
+        load.roles.get_or_insert_with(|| {
+            let decoder = options.ask && options.questions == QuestionSource::Decoder;
+            crate::bundle::pipeline_roles(pipeline.name(), decoder)
+        });
+        let loaded = Arc::new(bundle.load(&load)?);
         let plugins = NavigatorPlugins::open(
             &loaded,
             pipeline,
