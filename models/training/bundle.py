@@ -10,20 +10,14 @@ The default bundle itself is rebuilt by `models/setup.sh` from `models/trained/`
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import os
 import shutil
 import sys
 from pathlib import Path
 
-
-def sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from builder.manifest import sha256_file  # noqa: E402
 
 
 def graph_io(path: Path):
@@ -57,7 +51,7 @@ def make(base: Path, graphs: Path | None, out: Path, plugin_settings: list[str])
                 target = out / spec["file"]
                 target.unlink(missing_ok=True)
                 shutil.copyfile(candidate, target)
-                spec["sha256"] = sha256(target)
+                spec["sha256"] = sha256_file(target)
                 spec["inputs"], spec["outputs"] = graph_io(target)
     for setting in plugin_settings:
         key, _, value = setting.partition("=")

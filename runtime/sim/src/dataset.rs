@@ -36,6 +36,7 @@ use aeronav_world::{
 use serde::Serialize;
 use serde_json::json;
 
+use crate::dataset_citynav::f32_to_f16_bits;
 use crate::{Result, SimError, VIEW_SIZE, Z_RANGE};
 
 /// How the states of an episode are chosen.
@@ -157,42 +158,6 @@ fn io_err(path: &Path, e: impl std::fmt::Display) -> SimError {
     }
 }
 
-/// IEEE half precision, round to nearest even (the arrays are large; the backbone's features
-/// need no more).
-fn f16_bits(x: f32) -> u16 {
-    let b = x.to_bits();
-    let sign = ((b >> 16) & 0x8000) as u16;
-    let exp = ((b >> 23) & 0xff) as i32;
-    let man = b & 0x7f_ffff;
-    if exp == 0xff {
-        return sign | 0x7c00 | if man != 0 { 0x200 } else { 0 };
-    }
-    let e = exp - 127 + 15;
-    if e >= 0x1f {
-        return sign | 0x7c00;
-    }
-    if e <= 0 {
-        if e < -10 {
-            return sign;
-        }
-        let m = man | 0x80_0000;
-        let shift = (14 - e) as u32;
-        let half = 1u32 << (shift - 1);
-        let rest = m & ((1 << shift) - 1);
-        let mut v = m >> shift;
-        if rest > half || (rest == half && v & 1 == 1) {
-            v += 1;
-        }
-        return sign | v as u16;
-    }
-    let mut v = ((e as u32) << 10) | (man >> 13);
-    let rest = man & 0x1fff;
-    if rest > 0x1000 || (rest == 0x1000 && v & 1 == 1) {
-        v += 1;
-    }
-    sign | v as u16
-}
-
 fn write_npy(path: &Path, descr: &str, shape: &[usize], body: &[u8]) -> Result<()> {
     let dims: Vec<String> = shape.iter().map(|d| d.to_string()).collect();
     let shape_txt = if dims.len() == 1 {
@@ -216,7 +181,9 @@ fn write_npy(path: &Path, descr: &str, shape: &[usize], body: &[u8]) -> Result<(
 }
 
 fn f16_body(v: &[f32]) -> Vec<u8> {
-    v.iter().flat_map(|&x| f16_bits(x).to_le_bytes()).collect()
+    v.iter()
+        .flat_map(|&x| f32_to_f16_bits(x).to_le_bytes())
+        .collect()
 }
 
 fn f32_body(v: &[f32]) -> Vec<u8> {
@@ -735,7 +702,7 @@ fn run_one(
                     ask_w: f32,
                     asked: usize| {
             w.text_dim = x.len() / text_len;
-            w.dialogue.extend(x.iter().map(|&v| f16_bits(v)));
+            w.dialogue.extend(x.iter().map(|&v| f32_to_f16_bits(v)));
             w.dialogue_mask.extend_from_slice(&m);
             w.labels.extend_from_slice(&[
                 delta[0] as f32,
@@ -873,18 +840,6 @@ fn run_one(
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn half_precision_matches_known_values() {
-        assert_eq!(f16_bits(0.0), 0x0000);
-        assert_eq!(f16_bits(1.0), 0x3c00);
-        assert_eq!(f16_bits(-2.0), 0xc000);
-        assert_eq!(f16_bits(65504.0), 0x7bff);
-        assert_eq!(f16_bits(1e6), 0x7c00);
-        assert_eq!(f16_bits(0.333_333_34), 0x3555);
-        // Smallest subnormal.
-        assert_eq!(f16_bits(5.960_464_5e-8), 0x0001);
-    }
 
     #[test]
     fn optimal_move_aims_at_the_goal_and_descends() {
