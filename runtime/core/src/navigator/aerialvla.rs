@@ -225,15 +225,14 @@ impl EpisodeState {
             .tensor::<i64>("temporal_index", &[Dim::Any])
             .map_err(|e| plugin_err("history_cropper", e))?;
         let (qd, cd, md) = (q_shape.dims(), c_shape.dims(), m_shape.dims());
+        // With no past step yet the plugin may give empty tensors of any width.
         let crops_ok = qd.len() == 3
-            && qd[2] == d
             && cd.len() == 3
-            && cd[0] == qd[0]
-            && cd[2] == d
             && md.len() == 3
+            && cd[0] == qd[0]
             && md[0] == qd[0]
-            && md[2] == cd[1]
-            && temporal.len() == qd[0];
+            && temporal.len() == qd[0]
+            && (qd[0] == 0 || (qd[2] == d && cd[2] == d && md[2] == cd[1]));
         if !crops_ok {
             return Err(malformed(
                 "history_cropper",
