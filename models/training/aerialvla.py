@@ -392,7 +392,7 @@ def export(params: dict, out: Path, radii_used: tuple[int, ...] | None, all_radi
     g = GraphBuilder("sta")
     q = g.input("query", "float32", ["steps", "n_tau", D_MODEL])
     ctx = g.input("context", "float32", ["steps", "cells", D_MODEL])
-    mask = g.input("context_mask", "float32", ["steps", "radii", "cells"])
+    mask = g.input("context_mask", "float32", ["steps", all_radii, "cells"])
     step = g.input("step_index", "int64", ["steps", 1])
     s = params["sta"]
     qm = g.op("ReduceMean", [q], axes=[1], keepdims=0)              # [S,D]

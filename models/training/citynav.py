@@ -335,7 +335,8 @@ def export(params: dict, norm: dict, d: int, dt: int, cells: int, c: int):
     from builder.onnx_graph import GraphBuilder
 
     g = GraphBuilder("citynav_policy")
-    mp = g.input("map_tokens", "float32", ["batch", "map_tokens", d])
+    # The grid is flattened: the graph needs exactly `cells` map tokens (the 7 × 7 of the vision graph).
+    mp = g.input("map_tokens", "float32", ["batch", cells, d])
     view = g.input("view_tokens", "float32", ["batch", "view_tokens", d])
     hist = g.input("history_tokens", "float32", ["batch", "history_tokens", d])
     hmask = g.input("history_mask", "float32", ["batch", "history_tokens"])
