@@ -74,7 +74,17 @@ pub fn open_navigator(
     overrides: &BTreeMap<String, Value>,
     ort_lib: Option<&Path>,
 ) -> Result<Arc<Navigator>> {
-    let options = NavigatorOptions {
+    let options = bench_options(pipeline, overrides, ort_lib);
+    Ok(Arc::new(Navigator::open(bundle, options)?))
+}
+
+/// The options [`open_navigator`] opens with, for a host that changes one of them first.
+pub fn bench_options(
+    pipeline: PipelineKind,
+    overrides: &BTreeMap<String, Value>,
+    ort_lib: Option<&Path>,
+) -> NavigatorOptions {
+    NavigatorOptions {
         pipeline: Some(pipeline),
         load: LoadOptions {
             ort_library: ort_lib.map(Path::to_path_buf),
@@ -84,8 +94,7 @@ pub fn open_navigator(
         plugin_dirs: plugin_dirs(),
         plugin_overrides: overrides.clone(),
         ..NavigatorOptions::default()
-    };
-    Ok(Arc::new(Navigator::open(bundle, options)?))
+    }
 }
 
 /// `base` with the fields of `extra` replacing its own, as the navigator merges plugin overrides.
@@ -253,10 +262,32 @@ pub fn run_episode(
     nav: &Arc<Navigator>,
     bw: &BenchWorld,
     world_steps: usize,
-    mut dump: Option<&mut DumpWriter>,
+    dump: Option<&mut DumpWriter>,
 ) -> Result<Vec<HostStep>> {
-    let pipeline = nav.pipeline();
     let mut out = Vec::new();
+    host_episode(nav, bw, world_steps, dump, |step| {
+        out.push(step);
+        Ok(())
+    })?;
+    Ok(out)
+}
+
+/// The benchmark host: one episode of at most `world_steps` world steps in the built-in world,
+/// each step handed to `on_step` as it happens (nothing kept). Every MOVE is executed with the
+/// world's action semantics unless it would take the drone where the world cannot show it — for
+/// AerialVLA off the task's map or the hstf canvas (centred on the first view), for CityNav off the
+/// world, above 300 m or onto the ground —, in which case the drone stays (`HostStep::rejected`)
+/// and the navigator decides again from there. A STOP ends the episode; an ASK is an error (the
+/// benchmark's navigators do not ask).
+pub fn host_episode(
+    nav: &Arc<Navigator>,
+    bw: &BenchWorld,
+    world_steps: usize,
+    mut dump: Option<&mut DumpWriter>,
+    mut on_step: impl FnMut(HostStep) -> Result<()>,
+) -> Result<()> {
+    let pipeline = nav.pipeline();
+    let mut done = 0;
     match pipeline {
         PipelineKind::AerialVla => {
             let task = bw
@@ -271,7 +302,7 @@ pub fn run_episode(
                 &bw.episode.instruction,
                 Pose::new(state.x, state.y, state.z, state.heading),
             )?;
-            while out.len() < world_steps {
+            while done < world_steps {
                 let frame = bw.world.avdn_view(&state.view(), VIEW_SIZE, VIEW_SIZE)?;
                 let (w, h) = (frame.width as usize, frame.height as usize);
                 let pose = Pose::new(state.x, state.y, state.z, state.heading);
@@ -315,11 +346,12 @@ pub fn run_episode(
                         ))
                     }
                 };
-                out.push(HostStep {
+                done += 1;
+                on_step(HostStep {
                     pose,
                     decision,
                     rejected,
-                });
+                })?;
                 if stop {
                     break;
                 }
@@ -336,11 +368,12 @@ pub fn run_episode(
             let mut map = bw
                 .world
                 .landmark_map(&bw.episode, LandmarkMapConfig::default());
-            while out.len() < world_steps {
+            let world_bounds = bw.world.bounds();
+            while done < world_steps {
                 let frame = bw.world.citynav_view(&pose, VIEW_SIZE, VIEW_SIZE)?;
                 map.mark_view(&pose.view_corners(task.ground_level));
                 let ours = citynav_to_pose(&pose);
-                let lm = map.render_rgb([pose.x, pose.y], ours.yaw_deg, Some(&bw.world));
+                let lm = map.render_egocentric([pose.x, pose.y], ours.yaw_deg, Some(&bw.world));
                 let (w, h) = (frame.width as usize, frame.height as usize);
                 let (lw, lh) = (lm.width as usize, lm.height as usize);
                 let obs = Observation {
@@ -361,7 +394,13 @@ pub fn run_episode(
                 let stop = match &decision.action {
                     Action::Move { target } => {
                         let next = pose_to_citynav(target);
-                        if next.z <= task.ground_level + 1.0 {
+                        // The view's half side is z − ground; keep it over the world.
+                        let r = next.z - task.ground_level;
+                        let inside = next.x - r > world_bounds.x_min
+                            && next.x + r < world_bounds.x_max
+                            && next.y - r > world_bounds.y_min
+                            && next.y + r < world_bounds.y_max;
+                        if next.z <= task.ground_level + 1.0 || next.z > 300.0 || !inside {
                             rejected = true;
                         } else {
                             pose = next;
@@ -377,18 +416,19 @@ pub fn run_episode(
                         ))
                     }
                 };
-                out.push(HostStep {
+                done += 1;
+                on_step(HostStep {
                     pose: ours,
                     decision,
                     rejected,
-                });
+                })?;
                 if stop {
                     break;
                 }
             }
         }
     }
-    Ok(out)
+    Ok(())
 }
 
 /// Runs one episode and writes it as a dump into `dir`.

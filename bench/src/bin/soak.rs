@@ -6,26 +6,22 @@
 //! `cargo run --release -p aeronav-bench --bin soak -- [--steps 10000] [--pipeline citynav|aerialvla]
 //!  [--bundle models/default] [--sample-every 100] [--warmup 1000] [--json FILE]`
 //!
-//! The episode is kept going as long as the run lasts: asking is off; AerialVLA's step budget is
-//! raised to the run's length and its stop head cannot end it (stop_threshold 1); CityNav's
-//! `pipelines.citynav.max_steps` is raised in a copy of the manifest (a temporary directory of
-//! links to the bundle's files), with the manifest's history mode (`reset`: the action history
-//! empties when it reaches its size). The host keeps the drone inside the world: AerialVLA moves
-//! that would leave the map bounds or the hstf canvas, and CityNav moves that would leave the
-//! world, climb above 300 m or sink to the ground, are refused (the drone stays where it is and the
-//! navigator decides again from there). A STOP token chosen by the CityNav policy ends an episode;
-//! the soak then begins the next one in the same process and says how many it ran.
+//! The run is a single episode: asking is off and the navigator may not stop
+//! (`NavigatorOptions::may_stop`), and the pipeline's step limit is raised to the run's length
+//! (AerialVLA: pnaq's `max_steps`; CityNav: `pipelines.citynav.max_steps` in a copy of the
+//! manifest, a temporary directory of links to the bundle's files). CityNav keeps the manifest's
+//! history mode (`reset`: the history empties when it reaches its size); AerialVLA's hstf canvas
+//! has a fixed extent and STA keeps a bounded number of past steps. The host is the benchmark's
+//! (`aeronav_bench::drive::host_episode`): it keeps the drone inside the world by refusing moves
+//! the world cannot show. An episode that ends before the run's last step is an error.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::time::Instant;
 
-use aeronav_bench::drive::{bench_overrides, open_navigator, BenchWorld};
+use aeronav_bench::drive::{bench_options, bench_overrides, host_episode, BenchWorld};
 use aeronav_bench::{BenchError, Result};
-use aeronav_core::image::ImageView;
-use aeronav_core::navigator::{Action, Navigator, Observation, PipelineKind, Pose};
-use aeronav_sim::{citynav_to_pose, pose_to_citynav, VIEW_SIZE, Z_RANGE};
-use aeronav_world::landmap::LandmarkMapConfig;
+use aeronav_core::navigator::{Action, Decision, Navigator, PipelineKind};
 use serde_json::json;
 
 struct Args {
@@ -141,12 +137,27 @@ impl Drop for RaisedLimitBundle {
 
 #[derive(Default)]
 struct Counters {
-    episodes: usize,
     refused_moves: usize,
     model_decisions: usize,
 }
 
-/// Steps `args.steps` world steps, calling `sample(step)` after every step.
+/// The episode must last the whole run: a STOP (only the step limit can give one) or an ASK
+/// (asking is off) before its last step is an error.
+fn unexpected(d: &Decision, done: usize, steps: usize) -> BenchError {
+    let found = match &d.action {
+        Action::Stop { reason } => format!("STOP ({reason}) at step {done} of {steps}"),
+        Action::Ask { question } => format!("ASK \"{question}\" at step {done}"),
+        Action::Move { .. } => format!("MOVE at step {done}"),
+    };
+    BenchError::invalid(
+        "soak episode",
+        "one episode of MOVEs to the end of the run (stopping and asking are off)",
+        found,
+    )
+}
+
+/// Steps `steps` world steps of one episode through the benchmark host, calling `sample(step)`
+/// after every step.
 fn soak(
     nav: &Arc<Navigator>,
     bw: &BenchWorld,
@@ -155,144 +166,16 @@ fn soak(
 ) -> Result<Counters> {
     let mut c = Counters::default();
     let mut done = 0;
-    match nav.pipeline() {
-        PipelineKind::AerialVla => {
-            let task = bw.episode.avdn.as_ref().ok_or_else(|| {
-                BenchError::invalid("episode", "an AVDN task", bw.episode.id.clone())
-            })?;
-            let start = aeronav_world::WaypointState {
-                x: task.start.x,
-                y: task.start.y,
-                z: (task.start.side / 2.0).clamp(Z_RANGE.0, Z_RANGE.1),
-                heading: task.start.heading,
-            };
-            let half = nav
-                .bundle()
-                .bundle
-                .manifest
-                .plugins
-                .get("map_builder")
-                .and_then(|e| e.get("config"))
-                .and_then(|c| c.get("max_extent_m"))
-                .and_then(serde_json::Value::as_f64)
-                .unwrap_or(1024.0)
-                / 2.0;
-            while done < steps {
-                c.episodes += 1;
-                let mut state = start;
-                let mut ep = nav.begin(
-                    &bw.episode.instruction,
-                    Pose::new(state.x, state.y, state.z, state.heading),
-                )?;
-                while done < steps {
-                    let frame = bw.world.avdn_view(&state.view(), VIEW_SIZE, VIEW_SIZE)?;
-                    let obs = Observation {
-                        view: ImageView::packed(
-                            frame.width as usize,
-                            frame.height as usize,
-                            &frame.data,
-                        )?,
-                        pose: Pose::new(state.x, state.y, state.z, state.heading),
-                        landmark_map: None,
-                    };
-                    let d = ep.step(&obs)?;
-                    c.model_decisions += usize::from(d.ran_model);
-                    done += 1;
-                    sample(done)?;
-                    match d.action {
-                        Action::Move { target } => {
-                            let delta =
-                                [target.x - state.x, target.y - state.y, target.z - state.z];
-                            let margin = |n: &aeronav_world::WaypointState| n.z * 2f64.sqrt() + 2.0;
-                            match aeronav_world::aerialvla_step(
-                                &state,
-                                delta,
-                                &task.map_bounds,
-                                Z_RANGE,
-                            ) {
-                                Ok(next)
-                                    if (next.x - start.x).abs() + margin(&next) < half
-                                        && (next.y - start.y).abs() + margin(&next) < half =>
-                                {
-                                    state = next
-                                }
-                                _ => c.refused_moves += 1,
-                            }
-                        }
-                        Action::Stop { .. } => break,
-                        Action::Ask { question } => {
-                            return Err(BenchError::invalid(
-                                "soak episode",
-                                "no questions (asking is disabled)",
-                                format!("ASK \"{question}\""),
-                            ))
-                        }
-                    }
-                }
-            }
+    host_episode(nav, bw, steps, None, |step| {
+        done += 1;
+        c.model_decisions += usize::from(step.decision.ran_model);
+        c.refused_moves += usize::from(step.rejected);
+        sample(done)?;
+        match step.decision.action {
+            Action::Move { .. } => Ok(()),
+            _ => Err(unexpected(&step.decision, done, steps)),
         }
-        PipelineKind::CityNav => {
-            let task = bw.episode.citynav.as_ref().ok_or_else(|| {
-                BenchError::invalid("episode", "a CityNav task", bw.episode.id.clone())
-            })?;
-            let world_bounds = bw.world.bounds();
-            while done < steps {
-                c.episodes += 1;
-                let mut pose = task.start;
-                let mut ep = nav.begin(&bw.episode.instruction, citynav_to_pose(&pose))?;
-                let mut map = bw
-                    .world
-                    .landmark_map(&bw.episode, LandmarkMapConfig::default());
-                while done < steps {
-                    let frame = bw.world.citynav_view(&pose, VIEW_SIZE, VIEW_SIZE)?;
-                    map.mark_view(&pose.view_corners(task.ground_level));
-                    let ours = citynav_to_pose(&pose);
-                    let lm = map.render_rgb([pose.x, pose.y], ours.yaw_deg, Some(&bw.world));
-                    let obs = Observation {
-                        view: ImageView::packed(
-                            frame.width as usize,
-                            frame.height as usize,
-                            &frame.data,
-                        )?,
-                        pose: ours,
-                        landmark_map: Some(ImageView::packed(
-                            lm.width as usize,
-                            lm.height as usize,
-                            &lm.data,
-                        )?),
-                    };
-                    let d = ep.step(&obs)?;
-                    c.model_decisions += usize::from(d.ran_model);
-                    done += 1;
-                    sample(done)?;
-                    match d.action {
-                        Action::Move { target } => {
-                            let next = pose_to_citynav(&target);
-                            // The view's half side is z − ground; keep it over the world.
-                            let r = next.z - task.ground_level;
-                            let inside = next.x - r > world_bounds.x_min
-                                && next.x + r < world_bounds.x_max
-                                && next.y - r > world_bounds.y_min
-                                && next.y + r < world_bounds.y_max;
-                            if next.z <= task.ground_level + 1.0 || next.z > 300.0 || !inside {
-                                c.refused_moves += 1;
-                            } else {
-                                pose = next;
-                            }
-                        }
-                        Action::Stop { .. } => break,
-                        Action::Ask { question } => {
-                            return Err(BenchError::invalid(
-                                "soak episode",
-                                "no questions (asking is disabled)",
-                                format!("ASK \"{question}\""),
-                            ))
-                        }
-                    }
-                }
-            }
-        }
-    }
+    })?;
     Ok(c)
 }
 
@@ -315,7 +198,11 @@ fn run() -> Result<()> {
     };
     let overrides = bench_overrides(args.pipeline, args.steps + 1, true);
     let rss_before_open = rss_kib()?;
-    let nav = open_navigator(&bundle, args.pipeline, &overrides, None)?;
+    let options = aeronav_core::navigator::NavigatorOptions {
+        may_stop: false,
+        ..bench_options(args.pipeline, &overrides, None)
+    };
+    let nav = Arc::new(Navigator::open(&bundle, options)?);
     let bw = BenchWorld::new(args.seed, args.episode)?;
     let rss_opened = rss_kib()?;
 
@@ -357,13 +244,11 @@ fn run() -> Result<()> {
     let mib = |k: u64| k as f64 / 1024.0;
 
     println!(
-        "soak: {} on {}, {} world steps ({} model decisions, {} episode{}, {} moves refused to stay inside the world) in {:.0} s ({:.1} ms/step)",
+        "soak: {} on {}, one episode of {} world steps ({} model decisions, {} moves refused to stay inside the world) in {:.0} s ({:.1} ms/step)",
         args.pipeline,
         args.bundle.display(),
         total,
         counters.model_decisions,
-        counters.episodes,
-        if counters.episodes == 1 { "" } else { "s" },
         counters.refused_moves,
         seconds,
         seconds * 1e3 / total as f64
@@ -387,7 +272,7 @@ fn run() -> Result<()> {
         "steps": total,
         "warmup_steps": args.warmup,
         "sample_every": every,
-        "episodes": counters.episodes,
+        "episodes": 1,
         "model_decisions": counters.model_decisions,
         "refused_moves": counters.refused_moves,
         "seconds": seconds,

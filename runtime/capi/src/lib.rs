@@ -379,8 +379,11 @@ pub unsafe extern "C" fn aeronav_episode_step(
 }
 
 /// aeronav_episode_step() with CityNav's extra input: the landmark map the host renders (map in
-/// pixels: landmark, target, explored area, the agent's pose and heading), any size (it is resized
-/// to the policy's input). The AerialVLA pipeline ignores the map.
+/// pixels: landmarks, target, surroundings, explored area and current view), any size (it is
+/// resized to the policy's input). The default bundle's policy was trained on egocentric maps: the
+/// drone at the centre, its heading up, a point at distance d drawn at (d / range)^1/2 of the
+/// half-side, range = the map region's diagonal (aeronav_world's LandmarkMap::render_egocentric).
+/// The AerialVLA pipeline ignores the map.
 ///
 /// Ownership: as aeronav_episode_step(); `landmark_map` is only read during the call.
 /// Errors: as aeronav_episode_step(), and AERONAV_ERR_INVALID_ARGUMENT for a NULL `landmark_map`,

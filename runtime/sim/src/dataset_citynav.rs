@@ -477,7 +477,7 @@ fn render(
     pose: &CityNavPose,
 ) -> Result<(RgbFrame, RgbFrame), SimError> {
     let view = world.citynav_view(pose, VIEW_SIZE, VIEW_SIZE)?;
-    let lm = map.render_rgb(pose.xy(), pose.heading_deg(), Some(world));
+    let lm = map.render_egocentric(pose.xy(), pose.heading_deg(), Some(world));
     Ok((lm, view))
 }
 
@@ -542,6 +542,32 @@ fn draw_yaw(rng: &mut SplitMix64, from: Point, goal: Point, aligned: bool) -> f6
         }
     };
     modulo_radians(to + off.to_radians())
+}
+
+/// A synthetic state as the dataset draws it: where the drone is, what the map shows there, and
+/// the action token (vocabulary index) the case calls for.
+pub struct SyntheticState {
+    pub pose: CityNavPose,
+    pub label: u8,
+    pub case: u8,
+    pub map: aeronav_world::LandmarkMap,
+}
+
+/// One synthetic state of `case` (1, 2, 4, 5 or 6) around `episode`, drawn as the dataset draws
+/// it; `None` when the episode cannot host the case (no landmark, no room in the map region).
+pub fn synthetic_state(
+    rng: &mut SplitMix64,
+    episode: &Episode,
+    world: &World,
+    case: u8,
+) -> Option<SyntheticState> {
+    let (d, map) = draw_case(rng, episode, world, case)?;
+    Some(SyntheticState {
+        pose: d.pose,
+        label: d.label,
+        case: d.case,
+        map,
+    })
 }
 
 /// Draws one synthetic state of `case` around the episode, or `None` when this episode cannot

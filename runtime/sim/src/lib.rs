@@ -226,7 +226,7 @@ pub fn run_episode(
                 let frame = world.citynav_view(&pose, VIEW_SIZE, VIEW_SIZE)?;
                 map.mark_view(&pose.view_corners(task.ground_level));
                 let ours = citynav_to_pose(&pose);
-                let lm = map.render_rgb([pose.x, pose.y], ours.yaw_deg, Some(world));
+                let lm = map.render_egocentric([pose.x, pose.y], ours.yaw_deg, Some(world));
                 let obs = Observation {
                     view: ImageView::packed(
                         frame.width as usize,

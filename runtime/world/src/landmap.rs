@@ -61,6 +61,11 @@ pub struct MapRegion {
     pub y_max: f64,
 }
 
+/// The egocentric map draws distance d at (d / range)^(1 / this) of its half-side: 3 spreads the
+/// first tens of metres, where the drone turns, descends and stops over its target, over the
+/// central cells of the vision encoder's 7 × 7 grid.
+pub const EGOCENTRIC_EXPONENT: i32 = 3;
+
 /// Colours of the RGB rendering.
 pub mod palette {
     pub const BACKGROUND: [u8; 3] = [0, 0, 0];
@@ -234,13 +239,9 @@ impl LandmarkMap {
             .collect()
     }
 
-    /// RGB rendering: explored area, current view, landmarks, surroundings,
-    /// target, then the agent as a dot with a heading arrow (compass degrees).
-    /// With `world`, the orthophoto is the background, dimmed where the drone
-    /// has not looked and full brightness in the current view.
-    pub fn render_rgb(&self, agent: Point, heading_deg: f64, world: Option<&World>) -> RgbFrame {
-        let s = self.config.size_px;
-        let mut img = RgbFrame::filled(s, s, palette::BACKGROUND);
+    /// The colour of map pixel `i` (row-major) whose centre is the world point `at`: the layers
+    /// over the orthophoto (sampled at `at`) or over the plain palette.
+    fn pixel_rgb(&self, i: usize, at: Point, world: Option<&World>) -> [u8; 3] {
         let blend = |a: [u8; 3], b: [u8; 3], t: f32| -> [u8; 3] {
             [
                 (a[0] as f32 * (1.0 - t) + b[0] as f32 * t) as u8,
@@ -248,41 +249,112 @@ impl LandmarkMap {
                 (a[2] as f32 * (1.0 - t) + b[2] as f32 * t) as u8,
             ]
         };
+        let mut px = match world {
+            // On the photo, brightness says where the drone has looked.
+            Some(w) => {
+                let q = w.world_to_raster(at);
+                let v = sample_rgb(&w.ortho, q[0], q[1]);
+                let k = if self.current_view[i] != 0 {
+                    1.0
+                } else if self.explored[i] != 0 {
+                    0.7
+                } else {
+                    0.3
+                };
+                [(v[0] * k) as u8, (v[1] * k) as u8, (v[2] * k) as u8]
+            }
+            None if self.current_view[i] != 0 => palette::CURRENT_VIEW,
+            None if self.explored[i] != 0 => palette::EXPLORED,
+            None => palette::BACKGROUND,
+        };
+        if self.landmarks[i] != 0 {
+            px = if world.is_some() {
+                blend(px, palette::LANDMARK, 0.55)
+            } else {
+                palette::LANDMARK
+            };
+        }
+        if self.surroundings[i] != 0 {
+            px = palette::SURROUNDINGS;
+        }
+        if self.target[i] != 0 {
+            px = palette::TARGET;
+        }
+        px
+    }
+
+    /// Where the output pixel (`row`, `col`) of [`LandmarkMap::render_egocentric`] looks, in
+    /// world metres, for a drone at `agent` heading `heading_deg` (compass degrees).
+    pub fn egocentric_to_world(&self, agent: Point, heading_deg: f64, row: f64, col: f64) -> Point {
+        let h = heading_deg.to_radians();
+        self.egocentric_offset(agent, [h.sin(), h.cos()], row, col)
+    }
+
+    /// [`LandmarkMap::egocentric_to_world`] with the heading as a unit vector (east, north).
+    fn egocentric_offset(&self, agent: Point, forward: [f64; 2], row: f64, col: f64) -> Point {
+        let half = self.config.size_px as f64 / 2.0;
+        // Right and forward offsets of the pixel centre, in half-sides.
+        let (u, v) = ((col + 0.5 - half) / half, (half - row - 0.5) / half);
+        // A point at ρ half-sides from the centre is range · ρ^e away: (u, v) · range · ρ^(e − 1).
+        let rho = (u * u + v * v).sqrt();
+        let k = self.egocentric_range_m() * rho.powi(EGOCENTRIC_EXPONENT - 1);
+        let right = [forward[1], -forward[0]];
+        let (a, b) = (u * k, v * k);
+        [
+            agent[0] + a * right[0] + b * forward[0],
+            agent[1] + a * right[1] + b * forward[1],
+        ]
+    }
+
+    /// The distance shown at the middle of the egocentric map's sides: the region's diagonal, so
+    /// that from anywhere in the region all of it is in view.
+    pub fn egocentric_range_m(&self) -> f64 {
+        self.config.extent_m * std::f64::consts::SQRT_2
+    }
+
+    /// The map as the drone sees it: the same layers as [`LandmarkMap::render_rgb`], with the
+    /// drone at the centre and its heading up (what is to its left is on the left), at a scale
+    /// that shrinks away from the centre: a point at distance d from the drone is drawn at
+    /// (d / range)^(1/[`EGOCENTRIC_EXPONENT`]) of the half-side, `range` being
+    /// [`LandmarkMap::egocentric_range_m`]. Nearby targets get most of the pixels and every
+    /// landmark of the region stays in view. Outside the region is background; no agent marker
+    /// (it would hide what lies beneath the drone).
+    pub fn render_egocentric(
+        &self,
+        agent: Point,
+        heading_deg: f64,
+        world: Option<&World>,
+    ) -> RgbFrame {
+        let s = self.config.size_px;
+        let mut img = RgbFrame::filled(s, s, palette::BACKGROUND);
+        let h = heading_deg.to_radians();
+        let forward = [h.sin(), h.cos()];
+        for r in 0..s {
+            for c in 0..s {
+                let at = self.egocentric_offset(agent, forward, r as f64, c as f64);
+                let (mr, mc) = self.to_row_col(at);
+                if mr < 0 || mc < 0 || mr >= s as i64 || mc >= s as i64 {
+                    continue;
+                }
+                let i = (mr as u32 * s + mc as u32) as usize;
+                img.put(c, r, self.pixel_rgb(i, at, world));
+            }
+        }
+        img
+    }
+
+    /// RGB rendering: explored area, current view, landmarks, surroundings,
+    /// target, then the agent as a dot with a heading arrow (compass degrees).
+    /// With `world`, the orthophoto is the background, dimmed where the drone
+    /// has not looked and full brightness in the current view.
+    pub fn render_rgb(&self, agent: Point, heading_deg: f64, world: Option<&World>) -> RgbFrame {
+        let s = self.config.size_px;
+        let mut img = RgbFrame::filled(s, s, palette::BACKGROUND);
         for r in 0..s {
             for c in 0..s {
                 let i = (r * s + c) as usize;
-                let mut px = match world {
-                    // On the photo, brightness says where the drone has looked.
-                    Some(w) => {
-                        let q = w.world_to_raster(self.to_world(r as f64, c as f64));
-                        let v = sample_rgb(&w.ortho, q[0], q[1]);
-                        let k = if self.current_view[i] != 0 {
-                            1.0
-                        } else if self.explored[i] != 0 {
-                            0.7
-                        } else {
-                            0.3
-                        };
-                        [(v[0] * k) as u8, (v[1] * k) as u8, (v[2] * k) as u8]
-                    }
-                    None if self.current_view[i] != 0 => palette::CURRENT_VIEW,
-                    None if self.explored[i] != 0 => palette::EXPLORED,
-                    None => palette::BACKGROUND,
-                };
-                if self.landmarks[i] != 0 {
-                    px = if world.is_some() {
-                        blend(px, palette::LANDMARK, 0.55)
-                    } else {
-                        palette::LANDMARK
-                    };
-                }
-                if self.surroundings[i] != 0 {
-                    px = palette::SURROUNDINGS;
-                }
-                if self.target[i] != 0 {
-                    px = palette::TARGET;
-                }
-                img.put(c, r, px);
+                let at = self.to_world(r as f64, c as f64);
+                img.put(c, r, self.pixel_rgb(i, at, world));
             }
         }
         // Agent: a dot and an arrow whose length scales with the map size.

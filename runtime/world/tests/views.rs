@@ -1,7 +1,7 @@
 //! Observations: AVDN warp orientation, CityNav views and depth, the landmark map.
 
 use aeronav_world::episode::{generate_split, Split, SplitOptions};
-use aeronav_world::landmap::{palette, LandmarkMapConfig, TargetVisibility};
+use aeronav_world::landmap::{palette, LandmarkMap, LandmarkMapConfig, TargetVisibility};
 use aeronav_world::pose::heading_deg_to_yaw;
 use aeronav_world::{AvdnPose, CityNavPose, World, WorldConfig};
 
@@ -131,4 +131,83 @@ fn landmark_map_shows_landmarks_explored_area_target_and_pose() {
     assert_eq!(small.channels()[3].len(), 112 * 112);
     assert!(small.channels()[3].contains(&1));
     assert_eq!(small.to_array().len(), 5 * 112 * 112);
+}
+
+/// A 24 m square target centred at `p` in an otherwise empty 410 m map (shown from the start).
+fn map_with_target_at(p: [f64; 2]) -> LandmarkMap {
+    let region = aeronav_world::landmap::MapRegion {
+        x_min: 0.0,
+        y_max: 410.0,
+    };
+    let config = LandmarkMapConfig {
+        target_visibility: TargetVisibility::Always,
+        ..LandmarkMapConfig::default()
+    };
+    let sq = vec![
+        [p[0] - 12.0, p[1] - 12.0],
+        [p[0] + 12.0, p[1] - 12.0],
+        [p[0] + 12.0, p[1] + 12.0],
+        [p[0] - 12.0, p[1] + 12.0],
+    ];
+    LandmarkMap::new(config, region, &[], Some(&sq), &[])
+}
+
+/// The mean (col, row) of the target's pixels in an RGB rendering.
+fn target_centroid(rgb: &aeronav_world::RgbFrame) -> (f64, f64) {
+    let (mut sc, mut sr, mut n) = (0.0, 0.0, 0.0);
+    for r in 0..rgb.height {
+        for c in 0..rgb.width {
+            if rgb.get(c, r) == palette::TARGET {
+                (sc, sr, n) = (sc + c as f64, sr + r as f64, n + 1.0);
+            }
+        }
+    }
+    assert!(n > 0.0, "target drawn");
+    (sc / n, sr / n)
+}
+
+#[test]
+fn egocentric_landmark_map_puts_the_heading_up_and_the_drone_at_the_centre() {
+    let drone = [200.0, 200.0];
+    let half = 120.0;
+    // Target 100 m east of the drone.
+    let map = map_with_target_at([300.0, 200.0]);
+    // Heading north (0°): east is to the right, at the row of the centre.
+    let (c, r) = target_centroid(&map.render_egocentric(drone, 0.0, None));
+    assert!(
+        c > half + 20.0 && (r - half).abs() < 4.0,
+        "north: ({c}, {r})"
+    );
+    // Heading east (90°): straight ahead, above the centre.
+    let (c, r) = target_centroid(&map.render_egocentric(drone, 90.0, None));
+    assert!(
+        r < half - 20.0 && (c - half).abs() < 4.0,
+        "east: ({c}, {r})"
+    );
+    // Heading south (180°): east is on the left.
+    let (c, _) = target_centroid(&map.render_egocentric(drone, 180.0, None));
+    assert!(c < half - 20.0, "south: {c}");
+    // Radial scale: 100 m is drawn at (100 / range)^(1/e) of the half-side.
+    let (c, _) = target_centroid(&map.render_egocentric(drone, 0.0, None));
+    let e = f64::from(aeronav_world::landmap::EGOCENTRIC_EXPONENT);
+    let want = half + half * (100.0 / map.egocentric_range_m()).powf(1.0 / e);
+    assert!(
+        (c - want).abs() < 2.5,
+        "100 m drawn at col {c}, expected {want:.1}"
+    );
+    // The inverse mapping agrees with what is drawn.
+    let at = map.egocentric_to_world(drone, 0.0, half - 0.5, want - 0.5);
+    assert!(
+        (at[0] - 300.0).abs() < 3.0 && (at[1] - 200.0).abs() < 3.0,
+        "{at:?}"
+    );
+    // A point outside the region is background, and the whole region is in view from a corner.
+    let corner = map_with_target_at([395.0, 15.0]);
+    let rgb = corner.render_egocentric([15.0, 395.0], 0.0, None);
+    let (c, r) = target_centroid(&rgb);
+    assert!(
+        c > half && r > half,
+        "south-east corner seen from the north-west: ({c}, {r})"
+    );
+    assert_eq!(rgb.get(0, 0), palette::BACKGROUND);
 }

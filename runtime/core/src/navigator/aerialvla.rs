@@ -156,11 +156,14 @@ impl EpisodeState {
         let can_ask = nav.options.ask
             && (bundle.graphs.contains_key("decoder")
                 || matches!(nav.options.questions, QuestionSource::Fixed(_)));
-        let pnaq_overrides = if can_ask {
-            json!({})
-        } else {
-            json!({"ask": false})
-        };
+        let mut pnaq_overrides = json!({});
+        if !can_ask {
+            pnaq_overrides["ask"] = json!(false);
+        }
+        if !nav.options.may_stop {
+            // pnaq stops when the stop probability exceeds the threshold, which 1 never is.
+            pnaq_overrides["stop_threshold"] = json!(1.0);
+        }
         Ok(EpisodeState {
             view_encoder: VisionEncoder::new(bundle, "vision", true)?,
             map_encoder: VisionEncoder::new(bundle, map_role, true)?,
@@ -548,7 +551,6 @@ impl EpisodeState {
     }
 }
 
-/// The first line of the generated text, without a speaker label or quotes.
 /// A plugin output whose shape the pipeline cannot use: an error naming the plugin and tensor
 /// (indexing it would panic).
 fn malformed(kind: &str, tensor: &str, expected: &str, found: String) -> Error {
@@ -578,6 +580,9 @@ fn prompt_dialogue(dialogue: &Dialogue) -> Dialogue {
     }
 }
 
+/// The question in a generated text: its first line, without a speaker label (the decoder often
+/// continues the transcript's "You: …" pattern) or quotes, and cut after its first question mark
+/// (what follows is usually the model writing the commander's answer itself).
 pub(crate) fn clean_question(text: &str) -> String {
     let line = text
         .lines()
@@ -585,10 +590,13 @@ pub(crate) fn clean_question(text: &str) -> String {
         .find(|l| !l.is_empty())
         .unwrap_or("");
     let mut q = line;
-    for label in ["Commander:", "Drone:", "Question:", "Q:"] {
+    for label in ["You:", "Commander:", "Drone:", "Pilot:", "Question:", "Q:"] {
         if let Some(rest) = q.strip_prefix(label) {
             q = rest.trim();
         }
+    }
+    if let Some(end) = q.find('?') {
+        q = &q[..=end];
     }
     let q = q.trim_matches(|c| c == '"' || c == '\'' || c == ' ');
     if q.is_empty() {
@@ -634,6 +642,14 @@ mod tests {
             "Which roof is it?"
         );
         assert_eq!(clean_question(""), "Where should I fly next?");
+        assert_eq!(
+            clean_question("You: Where is it from here? Commander: Keep going straight."),
+            "Where is it from here?"
+        );
+        assert_eq!(
+            clean_question("I'm not sure where to go. Can you tell me where to fly next? Thanks"),
+            "I'm not sure where to go. Can you tell me where to fly next?"
+        );
     }
 
     #[test]

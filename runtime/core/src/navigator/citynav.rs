@@ -167,7 +167,7 @@ impl EpisodeState {
 
     pub(crate) fn step(
         &mut self,
-        _nav: &Navigator,
+        nav: &Navigator,
         sh: &Shared,
         obs: &Observation<'_>,
         step: usize,
@@ -236,7 +236,7 @@ impl EpisodeState {
         ])?;
         timings.add("policy", t);
         let logits = out["action_logits"].as_f32().unwrap_or_default();
-        let choice = self.constrained_argmax(sh, logits, obs.pose.z);
+        let choice = self.constrained_argmax(sh, logits, obs.pose.z, nav.options.may_stop);
         let text = sh.vocabulary.texts[choice].clone();
 
         let t = Instant::now();
@@ -273,11 +273,15 @@ impl EpisodeState {
         Ok(self.decision(action, step, true, timings))
     }
 
-    /// The most likely token among those whose climb keeps the drone within the altitude band.
-    fn constrained_argmax(&self, sh: &Shared, logits: &[f32], z: f64) -> usize {
+    /// The most likely token among those whose climb keeps the drone within the altitude band
+    /// (and, when the navigator may not stop, that do not stop).
+    fn constrained_argmax(&self, sh: &Shared, logits: &[f32], z: f64, may_stop: bool) -> usize {
         let v = &sh.vocabulary;
         let allowed = |i: usize| {
             let prim = v.primitive[i] as usize;
+            if prim == 0 && !may_stop {
+                return false;
+            }
             let dz = v.delta.get(prim).map_or(0.0, |d| d[2]) * v.repeat[i] as f64;
             let nz = z + dz;
             dz == 0.0 || (nz >= sh.min_z && nz <= sh.max_z)

@@ -103,6 +103,9 @@ pub struct Observation<'a> {
     pub view: ImageView<'a>,
     pub pose: Pose,
     /// CityNav's landmark map (map-in-pixel) rendered by the host; required by that pipeline.
+    /// The trained policy reads it egocentric, as `aeronav_world`'s
+    /// `LandmarkMap::render_egocentric` draws it: the drone at the centre, its heading up, the
+    /// distance from the centre on a square-root scale.
     pub landmark_map: Option<ImageView<'a>>,
 }
 
@@ -191,6 +194,11 @@ pub struct NavigatorOptions {
     pub plugin_overrides: std::collections::BTreeMap<String, serde_json::Value>,
     /// Who writes the AerialVLA questions.
     pub questions: QuestionSource,
+    /// Whether the navigator may end an episode by itself. Off, AerialVLA's decision plugin never
+    /// takes the stop head (`stop_threshold` 1) and CityNav's policy never picks a token that
+    /// stops; only the pipeline's step limit ends the episode. For soaks and for hosts that land
+    /// the drone themselves.
+    pub may_stop: bool,
 }
 
 /// Who writes the question of an ASK decision.
@@ -213,6 +221,7 @@ impl Default for NavigatorOptions {
             plugin_dirs: Vec::new(),
             plugin_overrides: Default::default(),
             questions: QuestionSource::Decoder,
+            may_stop: true,
         }
     }
 }
