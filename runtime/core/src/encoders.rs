@@ -8,7 +8,7 @@ use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStr
 
 use crate::bundle::{LoadedBundle, LoadedGraph};
 use crate::error::{Error, Result};
-use crate::image::{preprocess_into, ImageView};
+use crate::image::{preprocess_to, ImageView};
 use crate::manifest::ImagePreprocess;
 use crate::tensor::Tensor;
 
@@ -58,10 +58,9 @@ impl VisionEncoder {
         );
         let mut batch = std::mem::take(&mut self.pixels);
         batch.clear();
-        let mut one = Vec::new();
-        for image in images {
-            preprocess_into(image, &self.preprocess, &mut one);
-            batch.extend_from_slice(&one);
+        batch.resize(images.len() * 3 * w * h, 0.0);
+        for (image, out) in images.iter().zip(batch.chunks_exact_mut(3 * w * h)) {
+            preprocess_to(image, &self.preprocess, out);
         }
         let pixels = Tensor::f32([images.len(), 3, h, w], batch);
         let result = self.vision.run(&[("pixel_values", &pixels)]);

@@ -71,45 +71,70 @@ impl<'a> ImageView<'a> {
     pub fn packed(width: usize, height: usize, data: &'a [u8]) -> Result<ImageView<'a>> {
         ImageView::new(width, height, width * 3, data)
     }
-
-    #[inline]
-    fn px(&self, x: usize, y: usize, c: usize) -> f32 {
-        self.data[y * self.stride + x * 3 + c] as f32
-    }
 }
 
 /// Resizes (bilinear with half-pixel centres, or nearest) and normalises into `out`, laid out as
 /// [3, height, width]. `out` is reused across calls so the hot loop does not allocate.
 pub fn preprocess_into(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut Vec<f32>) {
-    let (w, h) = (pp.width as usize, pp.height as usize);
     out.clear();
-    out.resize(3 * w * h, 0.0);
+    out.resize(3 * pp.width as usize * pp.height as usize, 0.0);
+    preprocess_to(img, pp, out);
+}
+
+/// [`preprocess_into`] into a slice of exactly 3 × width × height values (one image of a batch).
+pub fn preprocess_to(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32]) {
+    let (w, h) = (pp.width as usize, pp.height as usize);
+    let plane = w * h;
+    assert_eq!(out.len(), 3 * plane, "preprocess_to: output slice length");
+    let inv_std = [1.0 / pp.std[0], 1.0 / pp.std[1], 1.0 / pp.std[2]];
+    let (r_out, rest) = out.split_at_mut(plane);
+    let (g_out, b_out) = rest.split_at_mut(plane);
+    let mut put = |i: usize, v: [f32; 3]| {
+        r_out[i] = (v[0] - pp.mean[0]) * inv_std[0];
+        g_out[i] = (v[1] - pp.mean[1]) * inv_std[1];
+        b_out[i] = (v[2] - pp.mean[2]) * inv_std[2];
+    };
+    let row = |y: usize| &img.data[y * img.stride..y * img.stride + img.width * 3];
+    let rgb = |r: &[u8], x: usize| [r[3 * x] as f32, r[3 * x + 1] as f32, r[3 * x + 2] as f32];
+    if img.width == w && img.height == h {
+        // Same size: both filters sample each pixel exactly (bilinear weights are 1 and 0).
+        for y in 0..h {
+            for (x, p) in row(y).chunks_exact(3).enumerate() {
+                put(y * w + x, [p[0] as f32, p[1] as f32, p[2] as f32]);
+            }
+        }
+        return;
+    }
     let sx = img.width as f32 / w as f32;
     let sy = img.height as f32 / h as f32;
-    let inv_std = [1.0 / pp.std[0], 1.0 / pp.std[1], 1.0 / pp.std[2]];
-    let plane = w * h;
-    for y in 0..h {
-        let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (img.height - 1) as f32);
-        let (y0, ty) = (fy.floor() as usize, fy - fy.floor());
-        let y1 = (y0 + 1).min(img.height - 1);
-        for x in 0..w {
-            let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (img.width - 1) as f32);
-            let (x0, tx) = (fx.floor() as usize, fx - fx.floor());
-            let x1 = (x0 + 1).min(img.width - 1);
-            for c in 0..3 {
-                let v = match pp.resize_filter {
-                    ResizeFilter::Nearest => {
-                        let nx = (((x as f32 + 0.5) * sx) as usize).min(img.width - 1);
-                        let ny = (((y as f32 + 0.5) * sy) as usize).min(img.height - 1);
-                        img.px(nx, ny, c)
+    match pp.resize_filter {
+        ResizeFilter::Nearest => {
+            for y in 0..h {
+                let src = row((((y as f32 + 0.5) * sy) as usize).min(img.height - 1));
+                for x in 0..w {
+                    let nx = (((x as f32 + 0.5) * sx) as usize).min(img.width - 1);
+                    put(y * w + x, rgb(src, nx));
+                }
+            }
+        }
+        ResizeFilter::Bilinear => {
+            for y in 0..h {
+                let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (img.height - 1) as f32);
+                let (y0, ty) = (fy.floor() as usize, fy - fy.floor());
+                let (r0, r1) = (row(y0), row((y0 + 1).min(img.height - 1)));
+                for x in 0..w {
+                    let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (img.width - 1) as f32);
+                    let (x0, tx) = (fx.floor() as usize, fx - fx.floor());
+                    let x1 = (x0 + 1).min(img.width - 1);
+                    let (a, b, c, d) = (rgb(r0, x0), rgb(r0, x1), rgb(r1, x0), rgb(r1, x1));
+                    let mut v = [0.0f32; 3];
+                    for k in 0..3 {
+                        let top = a[k] * (1.0 - tx) + b[k] * tx;
+                        let bottom = c[k] * (1.0 - tx) + d[k] * tx;
+                        v[k] = top * (1.0 - ty) + bottom * ty;
                     }
-                    ResizeFilter::Bilinear => {
-                        let top = img.px(x0, y0, c) * (1.0 - tx) + img.px(x1, y0, c) * tx;
-                        let bottom = img.px(x0, y1, c) * (1.0 - tx) + img.px(x1, y1, c) * tx;
-                        top * (1.0 - ty) + bottom * ty
-                    }
-                };
-                out[c * plane + y * w + x] = (v - pp.mean[c]) * inv_std[c];
+                    put(y * w + x, v);
+                }
             }
         }
     }
@@ -175,5 +200,78 @@ mod tests {
         preprocess_into(&img, &pp(2, 1, ResizeFilter::Bilinear), &mut out);
         assert!((out[0] * 128.0 + 127.0 - 50.0).abs() < 1e-4);
         assert!((out[1] * 128.0 + 127.0 - 225.0).abs() < 1e-4);
+    }
+
+    /// The resize written pixel by pixel and channel by channel, the plainest form of the rule.
+    fn per_pixel(img: &ImageView<'_>, pp: &ImagePreprocess) -> Vec<f32> {
+        let (w, h) = (pp.width as usize, pp.height as usize);
+        let px = |x: usize, y: usize, c: usize| img.data[y * img.stride + x * 3 + c] as f32;
+        let (sx, sy) = (img.width as f32 / w as f32, img.height as f32 / h as f32);
+        let mut out = vec![0.0; 3 * w * h];
+        for y in 0..h {
+            let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (img.height - 1) as f32);
+            let (y0, ty) = (fy.floor() as usize, fy - fy.floor());
+            let y1 = (y0 + 1).min(img.height - 1);
+            for x in 0..w {
+                let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (img.width - 1) as f32);
+                let (x0, tx) = (fx.floor() as usize, fx - fx.floor());
+                let x1 = (x0 + 1).min(img.width - 1);
+                for c in 0..3 {
+                    let v = match pp.resize_filter {
+                        ResizeFilter::Nearest => {
+                            let nx = (((x as f32 + 0.5) * sx) as usize).min(img.width - 1);
+                            let ny = (((y as f32 + 0.5) * sy) as usize).min(img.height - 1);
+                            px(nx, ny, c)
+                        }
+                        ResizeFilter::Bilinear => {
+                            let top = px(x0, y0, c) * (1.0 - tx) + px(x1, y0, c) * tx;
+                            let bottom = px(x0, y1, c) * (1.0 - tx) + px(x1, y1, c) * tx;
+                            top * (1.0 - ty) + bottom * ty
+                        }
+                    };
+                    out[c * w * h + y * w + x] = (v - pp.mean[c]) * (1.0 / pp.std[c]);
+                }
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_size_and_filter_matches_the_per_pixel_rule_bit_for_bit() {
+        let mut seed = 12345u64;
+        let mut byte = move || {
+            seed = seed
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
+            (seed >> 56) as u8
+        };
+        let cases = [
+            (224, 224, 224 * 3, 224, 224),
+            (224, 224, 224 * 3 + 5, 224, 224),
+            (240, 240, 240 * 3, 224, 224),
+            (100, 60, 301, 32, 48),
+            (7, 5, 21, 19, 23),
+            (1, 1, 3, 4, 4),
+        ];
+        for (iw, ih, stride, w, h) in cases {
+            let data: Vec<u8> = (0..stride * ih).map(|_| byte()).collect();
+            let img = ImageView::new(iw, ih, stride, &data).unwrap();
+            for filter in [ResizeFilter::Bilinear, ResizeFilter::Nearest] {
+                let mut p = pp(w, h, filter);
+                p.mean = [123.7, 116.3, 103.5];
+                p.std = [58.4, 57.1, 57.4];
+                let mut out = vec![9.0; 3];
+                preprocess_into(&img, &p, &mut out);
+                let want = per_pixel(&img, &p);
+                let same = out
+                    .iter()
+                    .zip(&want)
+                    .all(|(a, b)| a.to_bits() == b.to_bits());
+                assert!(
+                    same && out.len() == want.len(),
+                    "{iw}×{ih} (stride {stride}) → {w}×{h}, {filter:?}"
+                );
+            }
+        }
     }
 }
