@@ -22,5 +22,6 @@ pub mod replay;
 pub mod report;
 pub mod stats;
 pub mod suite;
+pub mod summary;
 
 pub use error::{BenchError, Result};

@@ -53,6 +53,9 @@ enum BenchCommand {
     /// Run one episode (asking off) and dump its views, poses and decisions for the Python
     /// reference: `python bench/python/aeronav_reference.py replay --dump DIR`.
     Dump(DumpArgs),
+    /// Several runs' bench.json side by side (a column per run, the medians, the targets on the
+    /// medians) as markdown; with --readme, written between the README's summary markers.
+    Summary(SummaryArgs),
     #[command(hide = true)]
     ColdStartChild(ChildArgs),
 }
@@ -75,6 +78,17 @@ struct DumpArgs {
     episode: usize,
     #[arg(long, value_name = "DIR")]
     out: PathBuf,
+}
+
+#[derive(clap::Args)]
+struct SummaryArgs {
+    /// bench.json files of `aeronav bench` runs (each column is named after the file's directory).
+    #[arg(required = true, value_name = "BENCH_JSON")]
+    reports: Vec<PathBuf>,
+    /// Replace the section between `<!-- aeronav bench summary: begin -->` and `… end -->` of
+    /// this file with the summary.
+    #[arg(long, value_name = "FILE")]
+    readme: Option<PathBuf>,
 }
 
 #[derive(clap::Args)]
@@ -107,8 +121,37 @@ pub fn run(args: &BenchArgs, ort_lib: Option<&Path>) -> CmdResult {
             })
         }
         Some(BenchCommand::Dump(d)) => dump(d, ort_lib),
+        Some(BenchCommand::Summary(a)) => summary(a),
         None => suite(args, ort_lib),
     }
+}
+
+fn summary(a: &SummaryArgs) -> CmdResult {
+    use aeronav_bench::summary::{markdown, replace_section, Run};
+    let runs = a
+        .reports
+        .iter()
+        .map(|p| Run::load(p))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut command = String::from("aeronav bench summary");
+    for r in &runs {
+        command.push(' ');
+        command.push_str(&r.path.display().to_string());
+    }
+    if let Some(readme) = &a.readme {
+        command.push_str(&format!(" --readme {}", readme.display()));
+    }
+    let text = markdown(&runs, &command);
+    match &a.readme {
+        Some(path) => {
+            let old = std::fs::read_to_string(path)
+                .map_err(|e| format!("--readme {}: {e}", path.display()))?;
+            write(path, &replace_section(&old, &text, path)?)?;
+            eprintln!("wrote the benchmark summary into {}", path.display());
+        }
+        None => print!("{text}"),
+    }
+    Ok(ExitCode::SUCCESS)
 }
 
 fn dump(d: &DumpArgs, ort_lib: Option<&Path>) -> CmdResult {
