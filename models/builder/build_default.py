@@ -46,11 +46,12 @@ TEXT_MAX_LENGTH = 128
 # wordings by what SmolLM2-135M answers (greedy): this one yields a question most often, e.g.
 # "Commander: What's the best way to fly to the white building with a red roof next to the river?"
 # (the model may go on with more turns: keep the first line, drop a leading "Commander:").
+# No "{situation}" line: SmolLM2-135M echoed it ("What you see now: step 4, altitude 37 m, …") as
+# its question, which the commander then read as a question about altitude.
 QUESTION_PROMPT = (
     "You are a drone pilot talking to your commander.\n"
     "Your task: {instruction}\n"
     "Conversation so far:\n{dialogue}\n"
-    "What you see now: {situation}\n"
     "You are not sure where to go. Write one short question to the commander about where to fly next."
 )
 

@@ -159,6 +159,22 @@ def features(ds: dict, sess, history_size: int, history_mode: str) -> dict:
     }
 
 
+def merged(parts: list[dict]) -> dict:
+    """Features of several datasets as one (episode ids offset so episodes stay apart)."""
+    if len(parts) == 1:
+        return parts[0]
+    out, offset = {}, 0
+    shifted = []
+    for f in parts:
+        g = dict(f)
+        g["episode"] = f["episode"] + offset
+        offset = int(g["episode"].max()) + 1 if len(g["episode"]) else offset
+        shifted.append(g)
+    for k in shifted[0]:
+        out[k] = np.concatenate([g[k] for g in shifted], axis=0)
+    return out
+
+
 def loss_weights(f: dict, variant: str, history_size: int) -> np.ndarray:
     """Each decision's total weight over the history windows it appears in (see module doc)."""
     w = np.ones(len(f["label"]), np.float32)
@@ -474,7 +490,8 @@ def teacher_accuracy(params, norm, f) -> float:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--data", type=Path, required=True, help="training dataset (aeronav dataset citynav)")
+    ap.add_argument("--data", type=Path, nargs="+", required=True,
+                    help="training datasets (aeronav dataset citynav), used together")
     ap.add_argument("--eval", type=Path, help="held-out synthetic evaluation dataset")
     ap.add_argument("--bundle", type=Path, default=MODELS_DIR / "default", help="bundle whose projector is the fallback")
     ap.add_argument("--projector", type=Path, help="projector graph (default: models/trained/projector.onnx, else the bundle's)")
@@ -505,8 +522,7 @@ def main(argv=None) -> int:
         proj = trained if trained.is_file() else args.bundle / "projector.onnx"
     sess, linear = projector_session(proj)
     print(f"projector: {proj} ({'linear' if linear else 'NOT linear'})", file=sys.stderr)
-    ds = load_dataset(args.data)
-    f = features(ds, sess, args.history_size, args.history_mode)
+    f = merged([features(load_dataset(p), sess, args.history_size, args.history_mode) for p in args.data])
     params, norm, log = train(f, args)
     n, cells, d = f["grid"].shape
     model = export(params, norm, d, f["instr"].shape[1], cells, args.cell_channels)
@@ -561,16 +577,17 @@ def run_all(argv) -> int:
     ap.add_argument("--out", type=Path, default=MODELS_DIR / "trained", help="directory for citynav_policy.onnx")
     ap.add_argument("--aeronav", type=Path, default=root / "target" / "release" / "aeronav")
     ap.add_argument("--bundle", type=Path, default=MODELS_DIR / "default")
-    ap.add_argument("--teacher-episodes", type=int, default=40)
-    ap.add_argument("--episodes", type=int, default=120)
-    ap.add_argument("--synthetic", type=int, default=1800)
+    ap.add_argument("--teacher-episodes", type=int, default=100)
+    ap.add_argument("--episodes", type=int, default=700)
+    ap.add_argument("--episodes-per-world", type=int, default=5)
+    ap.add_argument("--synthetic", type=int, default=24000)
     ap.add_argument("--eval-synthetic", type=int, default=1200)
     ap.add_argument("--stop-share", type=float, default=0.3)
     a, rest = ap.parse_known_args(argv)
     a.work.mkdir(parents=True, exist_ok=True)
     sets = {
         "train": ["--split", "train", "--teacher-episodes", str(a.teacher_episodes), "--episodes", str(a.episodes),
-                  "--synthetic", str(a.synthetic), "--seed", "0"],
+                  "--episodes-per-world", str(a.episodes_per_world), "--synthetic", str(a.synthetic), "--seed", "0"],
         "eval": ["--split", "val-unseen", "--teacher-episodes", "0", "--episodes", "100",
                  "--synthetic", str(a.eval_synthetic), "--seed", "1"],
     }

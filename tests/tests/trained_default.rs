@@ -98,3 +98,100 @@ fn the_trained_navigator_beats_the_baselines_on_held_out_episodes() {
         "SR asking {a:.1} must beat no asking {s:.1}, straight {b:.1}, random {r:.1}"
     );
 }
+
+/// Primitive of each CityNav vocabulary token: 0 stop, 1 forward, 2 right, 3 left, 4 up, 5 down.
+const PRIMITIVE: [u8; 9] = [0, 1, 2, 3, 4, 5, 4, 5, 1];
+
+/// The committed CityNav policy reads where the goal is on the egocentric landmark map: on the
+/// synthetic geometric cases drawn around held-out test-unseen episodes (training used train
+/// worlds, its evaluation set val-unseen ones), the navigator's first decision, run through the
+/// real pipeline (vision sessions, policy, action-grouping plugin), picks the case's action far
+/// more often than the best constant answer.
+#[test]
+fn the_citynav_policy_picks_the_synthetic_cases_actions_on_held_out_worlds() {
+    use aeronav_core::image::ImageView;
+    use aeronav_core::navigator::Observation;
+    use aeronav_sim::dataset_citynav::{synthetic_state, SplitMix64, TOKENS};
+    use aeronav_sim::{citynav_to_pose, VIEW_SIZE};
+    use aeronav_world::{generate_split, SplitOptions, World, WorldConfig};
+
+    let options = NavigatorOptions {
+        pipeline: Some(PipelineKind::CityNav),
+        ask: false,
+        ..NavigatorOptions::default()
+    };
+    let nav = Arc::new(Navigator::open(default_bundle(), options).unwrap());
+    let episodes = generate_split(Split::TestUnseen, 24, &SplitOptions::default()).unwrap();
+    let mut rng = SplitMix64::new(77);
+    // Per primitive (stop, forward, right, left, up, down): [cases, right answers].
+    let mut tally = [[0usize; 2]; 6];
+    let mut world: Option<(u64, World)> = None;
+    for episode in &episodes {
+        let seed = episode.world_seed().unwrap();
+        if world.as_ref().is_none_or(|(s, _)| *s != seed) {
+            world = Some((
+                seed,
+                World::generate(seed, &WorldConfig::default()).unwrap(),
+            ));
+        }
+        let w = &world.as_ref().unwrap().1;
+        for case in [1u8, 2, 4, 5, 6] {
+            let Some(state) = synthetic_state(&mut rng, episode, w, case) else {
+                continue;
+            };
+            let view = w.citynav_view(&state.pose, VIEW_SIZE, VIEW_SIZE).unwrap();
+            let ours = citynav_to_pose(&state.pose);
+            let map = state
+                .map
+                .render_egocentric(state.pose.xy(), ours.yaw_deg, Some(w));
+            let mut ep = nav.begin(&episode.instruction, ours).unwrap();
+            let d = ep
+                .step(&Observation {
+                    view: ImageView::packed(view.width as usize, view.height as usize, &view.data)
+                        .unwrap(),
+                    pose: ours,
+                    landmark_map: Some(
+                        ImageView::packed(map.width as usize, map.height as usize, &map.data)
+                            .unwrap(),
+                    ),
+                })
+                .unwrap();
+            let token = d.token.expect("a CityNav model decision names its token");
+            let chosen = TOKENS
+                .iter()
+                .position(|t| *t == token)
+                .expect("a vocabulary token");
+            let want = PRIMITIVE[state.label as usize] as usize;
+            tally[want][0] += 1;
+            tally[want][1] += usize::from(PRIMITIVE[chosen] as usize == want);
+        }
+    }
+    let total: usize = tally.iter().map(|t| t[0]).sum();
+    let right: usize = tally.iter().map(|t| t[1]).sum();
+    let best_constant = tally.iter().map(|t| t[0]).max().unwrap();
+    let names = ["stop", "forward", "right", "left", "up", "down"];
+    let per: Vec<String> = (0..6)
+        .filter(|&p| tally[p][0] > 0)
+        .map(|p| format!("{} {}/{}", names[p], tally[p][1], tally[p][0]))
+        .collect();
+    eprintln!(
+        "CityNav synthetic cases on test-unseen: {right}/{total} right ({}); best constant answer {best_constant}/{total}",
+        per.join(", ")
+    );
+    assert!(total >= 80, "only {total} synthetic states drawn");
+    let accuracy = right as f64 / total as f64;
+    let constant = best_constant as f64 / total as f64;
+    assert!(
+        accuracy >= 0.7 && accuracy >= constant + 0.3,
+        "accuracy {accuracy:.2} must be ≥ 0.7 and ≥ the best constant answer's {constant:.2} + 0.3"
+    );
+    // Turning toward the goal is what needs the map: both turns must be mostly right.
+    for p in [2, 3] {
+        let [n, ok] = tally[p];
+        assert!(
+            ok as f64 >= 0.5 * n as f64,
+            "{}: {ok}/{n} right; the policy does not read the map's left and right",
+            names[p]
+        );
+    }
+}

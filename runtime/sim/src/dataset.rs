@@ -76,13 +76,17 @@ pub struct DatasetOptions {
 }
 
 /// The questions asked while training data is collected: the direction and distance questions of
-/// `aeronav eval --questions fixed` and two whose answers give less (a confirmation: a clock
-/// direction only; a description: no distance), so the policy also learns from weak answers.
+/// `aeronav eval --questions fixed`, two whose answers give less (a confirmation: a clock
+/// direction only; a description: no distance), so the policy also learns from weak answers, and
+/// two general ones like those the bundle's decoder writes ("What is the destination?"), which
+/// the oracle answers with direction, distance and the target's description.
 pub const TRAINING_QUESTIONS: &[&str] = &[
     "Which way should I go, and how far is it?",
     "Where is the destination from my current position?",
     "Am I at the destination yet?",
     "What does the destination look like?",
+    "What is the destination?",
+    "What should I do now?",
 ];
 
 /// The optimal move from `state` towards the goal: the ground-truth path's rule (aim at the goal,
@@ -608,6 +612,9 @@ fn run_one(
     let mut world_dialogue = WorldDialogue::new(episode.instruction.clone());
     let mut views: Vec<AvdnPose> = vec![state.view()];
     let mut asked = 0usize;
+    // Each episode starts its turn through the questions at a random one, so that every question
+    // is asked about as often (an episode asks only a few).
+    let first_question = (rng.uniform() * options.questions.len() as f64) as usize;
     let encode = |frozen: &Frozen, dialogue: &CoreDialogue| -> Result<(Vec<f32>, Vec<f32>)> {
         let (text, _) = dialogue.fitted(text_len, |s| {
             frozen.text.count_tokens(s).unwrap_or(usize::MAX)
@@ -734,7 +741,7 @@ fn run_one(
                 // At the goal the teacher may still ask (the oracle then says to stop) before
                 // stopping, so the stop head sees both dialogues.
                 if !silent && rng.uniform() < options.ask_probability {
-                    let q = &options.questions[asked % options.questions.len()];
+                    let q = &options.questions[(first_question + asked) % options.questions.len()];
                     let ctx = CommanderContext::new(
                         Some(&world.layout),
                         episode,
