@@ -438,22 +438,9 @@ impl Frozen {
             .iter_mut()
             .for_each(|o| *o /= (n_img * n_tok) as f32);
 
-        // The map's feature grid as the navigator builds it (tiles side by side, class token skipped).
-        let c = (n_tok as f64).sqrt().floor() as usize;
-        let skip = n_tok - c * c;
-        let (hg, wg) = (rows * c, cols * c);
-        let mut map_grid = vec![0.0f32; hg * wg * d];
-        for k in 0..rows * cols {
-            let (ti, tj) = (k / cols, k % cols);
-            let base = (1 + k) * n_tok * d;
-            for r in 0..c {
-                for col in 0..c {
-                    let src = base + (skip + r * c + col) * d;
-                    let dst = ((ti * c + r) * wg + tj * c + col) * d;
-                    map_grid[dst..dst + d].copy_from_slice(&data[src..src + d]);
-                }
-            }
-        }
+        // The map's feature grid as the navigator builds it.
+        let (map_grid, [hg, wg, _]) =
+            aeronav_core::navigator::mosaic_feature_grid(data, n_tok, d, rows, cols)?;
         let vdata = view_tokens.as_f32().unwrap_or_default();
         let vn = view_tokens.shape[1];
         let vc = (vn as f64).sqrt().floor() as usize;

@@ -482,22 +482,7 @@ impl EpisodeState {
         let t = Instant::now();
         let (n_img, n_tok, d) = (encoded.shape[0], encoded.shape[1], encoded.shape[2]);
         let data = encoded.as_f32().unwrap_or_default();
-        let c = cells_per_side(n_tok)?;
-        let skip = n_tok - c * c;
-        // The mosaic's feature grid: tile (i, j) fills grid rows i·C.., cols j·C...
-        let (hg, wg) = (rows * c, cols * c);
-        let mut map_grid = vec![0.0f32; hg * wg * d];
-        for k in 0..rows * cols {
-            let (ti, tj) = (k / cols, k % cols);
-            let base = (1 + k) * n_tok * d;
-            for r in 0..c {
-                for col in 0..c {
-                    let src = base + (skip + r * c + col) * d;
-                    let dst = ((ti * c + r) * wg + tj * c + col) * d;
-                    map_grid[dst..dst + d].copy_from_slice(&data[src..src + d]);
-                }
-            }
-        }
+        let (map_grid, [hg, wg, _]) = mosaic_feature_grid(data, n_tok, d, rows, cols)?;
         let map_tokens = Tensor::f32([1, n_img * n_tok, d], data.to_vec());
         timings.add("glue_map", t);
         self.features = Some(StepFeatures {
@@ -604,6 +589,42 @@ pub(crate) fn clean_question(text: &str) -> String {
     } else {
         q.to_string()
     }
+}
+
+/// The hstf map's feature grid, `[rows·C, cols·C, d]` row-major, from the vision tokens of its
+/// images (`encoded`: the global view first, then the rows × cols AnyRes tiles, `tokens` tokens of
+/// `d` values each, a class token first when `tokens` is C² + 1): tile (i, j) fills grid rows
+/// i·C.. and columns j·C... The STA cropper reads this grid, and the training dataset stores it.
+pub fn mosaic_feature_grid(
+    encoded: &[f32],
+    tokens: usize,
+    d: usize,
+    rows: usize,
+    cols: usize,
+) -> Result<(Vec<f32>, [usize; 3])> {
+    let c = cells_per_side(tokens)?;
+    let skip = tokens - c * c;
+    if encoded.len() < (1 + rows * cols) * tokens * d {
+        return Err(Error::InvalidInput {
+            what: "map vision tokens".into(),
+            expected: format!("{} images of {tokens} × {d}", 1 + rows * cols),
+            found: format!("{} values", encoded.len()),
+        });
+    }
+    let (hg, wg) = (rows * c, cols * c);
+    let mut grid = vec![0.0f32; hg * wg * d];
+    for k in 0..rows * cols {
+        let (ti, tj) = (k / cols, k % cols);
+        let base = (1 + k) * tokens * d;
+        for r in 0..c {
+            for col in 0..c {
+                let src = base + (skip + r * c + col) * d;
+                let dst = ((ti * c + r) * wg + tj * c + col) * d;
+                grid[dst..dst + d].copy_from_slice(&encoded[src..src + d]);
+            }
+        }
+    }
+    Ok((grid, [hg, wg, d]))
 }
 
 fn cells_per_side(tokens: usize) -> Result<usize> {

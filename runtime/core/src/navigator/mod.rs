@@ -27,6 +27,7 @@ use crate::dialogue::Dialogue;
 use crate::error::{Error, Result};
 use crate::image::ImageView;
 
+pub use aerialvla::mosaic_feature_grid;
 pub use plugins::NavigatorPlugins;
 
 /// Which of the two source systems' pipelines runs.
