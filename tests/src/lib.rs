@@ -56,3 +56,33 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
     );
     String::from_utf8(out.stdout).unwrap()
 }
+
+/// A synthetic camera view that depends on the pose, so that moving changes what the drone sees.
+pub fn view_at(pose: &aeronav_core::navigator::Pose, size: usize) -> Vec<u8> {
+    let mut v = Vec::with_capacity(size * size * 3);
+    for r in 0..size {
+        for c in 0..size {
+            let x = pose.x + c as f64 - size as f64 / 2.0;
+            let y = pose.y - r as f64 + size as f64 / 2.0;
+            let a = ((x / 17.0).sin() * 127.0 + 128.0) as u8;
+            let b = ((y / 23.0).cos() * 127.0 + 128.0) as u8;
+            v.extend_from_slice(&[a, b, a / 2 + b / 2]);
+        }
+    }
+    v
+}
+
+/// A navigator for `pipeline` of `bundle` with these plugin overrides (the default options else).
+pub fn open_navigator(
+    bundle: &Path,
+    pipeline: aeronav_core::navigator::PipelineKind,
+    overrides: std::collections::BTreeMap<String, serde_json::Value>,
+) -> std::sync::Arc<aeronav_core::navigator::Navigator> {
+    use aeronav_core::navigator::{Navigator, NavigatorOptions};
+    let options = NavigatorOptions {
+        pipeline: Some(pipeline),
+        plugin_overrides: overrides,
+        ..NavigatorOptions::default()
+    };
+    std::sync::Arc::new(Navigator::open(bundle, options).unwrap())
+}

@@ -5,39 +5,9 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use aeronav_core::image::ImageView;
-use aeronav_core::navigator::{
-    Action, Navigator, NavigatorOptions, Observation, PipelineKind, Pose,
-};
-use aeronav_tests::{default_bundle, tiny_bundle};
+use aeronav_core::navigator::{Action, Navigator, Observation, PipelineKind, Pose};
+use aeronav_tests::{default_bundle, open_navigator as open, tiny_bundle, view_at};
 use serde_json::json;
-
-/// A view that depends on the pose, so that moving changes what the drone sees.
-fn view_at(pose: &Pose, size: usize) -> Vec<u8> {
-    let mut v = Vec::with_capacity(size * size * 3);
-    for r in 0..size {
-        for c in 0..size {
-            let x = pose.x + c as f64 - size as f64 / 2.0;
-            let y = pose.y - r as f64 + size as f64 / 2.0;
-            let a = ((x / 17.0).sin() * 127.0 + 128.0) as u8;
-            let b = ((y / 23.0).cos() * 127.0 + 128.0) as u8;
-            v.extend_from_slice(&[a, b, a / 2 + b / 2]);
-        }
-    }
-    v
-}
-
-fn open(
-    bundle: &std::path::Path,
-    pipeline: PipelineKind,
-    overrides: BTreeMap<String, serde_json::Value>,
-) -> Arc<Navigator> {
-    let options = NavigatorOptions {
-        pipeline: Some(pipeline),
-        plugin_overrides: overrides,
-        ..NavigatorOptions::default()
-    };
-    Arc::new(Navigator::open(bundle, options).unwrap())
-}
 
 /// Runs up to `limit` decisions, flying to each MOVE target; returns the decisions.
 fn fly(nav: &Arc<Navigator>, limit: usize) -> Vec<aeronav_core::navigator::Decision> {

@@ -15,36 +15,8 @@ use aeronav_core::navigator::{
     Action, Decision, Navigator, NavigatorOptions, Observation, PipelineKind, Pose, QuestionSource,
     Timings,
 };
-use aeronav_tests::tiny_bundle;
+use aeronav_tests::{open_navigator as open, tiny_bundle, view_at};
 use serde_json::{json, Value};
-
-/// A view that depends on the pose, so that moving changes what the drone sees.
-fn view_at(pose: &Pose, size: usize) -> Vec<u8> {
-    let mut v = Vec::with_capacity(size * size * 3);
-    for r in 0..size {
-        for c in 0..size {
-            let x = pose.x + c as f64 - size as f64 / 2.0;
-            let y = pose.y - r as f64 + size as f64 / 2.0;
-            let a = ((x / 17.0).sin() * 127.0 + 128.0) as u8;
-            let b = ((y / 23.0).cos() * 127.0 + 128.0) as u8;
-            v.extend_from_slice(&[a, b, a / 2 + b / 2]);
-        }
-    }
-    v
-}
-
-fn open(
-    bundle: &Path,
-    pipeline: PipelineKind,
-    overrides: BTreeMap<String, Value>,
-) -> Arc<Navigator> {
-    let options = NavigatorOptions {
-        pipeline: Some(pipeline),
-        plugin_overrides: overrides,
-        ..NavigatorOptions::default()
-    };
-    Arc::new(Navigator::open(bundle, options).unwrap())
-}
 
 fn observation<'a>(pose: Pose, view: &'a [u8], map: &'a [u8]) -> Observation<'a> {
     Observation {
