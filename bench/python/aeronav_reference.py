@@ -178,25 +178,35 @@ class TextEncoder:
 # ----------------------------------------------------------------------------------------------
 
 
+WEIGHT_BITS = 11
+WEIGHT_ONE = 1 << WEIGHT_BITS
+ROUND = 1 << (2 * WEIGHT_BITS - 1)
+
+
 def taps(coord, n, filt):
-    """Sampling taps along one axis of n pixels: (i0, i1, w) arrays, edges clamped."""
+    """Sampling taps along one axis of n pixels: (i0, i1, w) arrays, edges clamped; w is the
+    weight of i1 in 1/WEIGHT_ONE (11-bit fixed point, as plugins/hstf)."""
     if filt == "nearest":
         i = np.minimum(np.maximum(coord, 0.0).astype(np.int64), n - 1)
-        return i, i, np.zeros_like(coord)
+        return i, i, np.zeros(np.shape(coord), dtype=np.int64)
     x = coord - 0.5
     x0 = np.floor(x)
     i0 = np.minimum(np.maximum(x0, 0.0).astype(np.int64), n - 1)
     i1 = np.minimum(np.maximum(x0 + 1.0, 0.0).astype(np.int64), n - 1)
-    return i0, i1, x - x0
+    return i0, i1, np.floor((x - x0) * WEIGHT_ONE + 0.5).astype(np.int64)
 
 
-def blend(a, b, c, d, fx, fy):
-    """Bilinear mix of four uint8 neighbours in float64, rounded to nearest."""
-    a, b, c, d = (v.astype(np.float64) for v in (a, b, c, d))
-    top = a * (1.0 - fx) + b * fx
-    bottom = c * (1.0 - fx) + d * fx
-    value = top * (1.0 - fy) + bottom * fy
-    return np.clip(value + 0.5, 0.0, 255.0).astype(np.uint8)
+def lerp(a, b, w):
+    return a.astype(np.int64) * (WEIGHT_ONE - w) + b.astype(np.int64) * w
+
+
+def finish(top, bottom, w):
+    return ((top * (WEIGHT_ONE - w) + bottom * w + ROUND) >> (2 * WEIGHT_BITS)).astype(np.uint8)
+
+
+def blend(a, b, c, d, wx, wy):
+    """Bilinear mix of four uint8 neighbours with fixed-point weights, rounded to nearest."""
+    return finish(lerp(a, b, wx), lerp(c, d, wx), wy)
 
 
 def grids_up_to(max_tiles):
@@ -231,26 +241,21 @@ def resize_and_pad(width, height, tw, th):
 def render_fit(region, fit, tw, th, filt):
     """Renders a (tw × th) target where `region` lands scaled to fit's size at its offset.
 
-    Separable: each source row that is sampled is interpolated along x once (in float64, the
-    same products and sums as a per-pixel bilinear blend), then output rows mix two of them."""
+    Separable: each source row that is sampled is mixed along x once (the same integer products
+    and sums as a per-pixel blend), then output rows mix two of them."""
     rows, cols = region.shape[:2]
     new_w, new_h, off_u, off_v = fit
     su, sv = new_w / cols, new_h / rows
     out = np.zeros((th, tw, 3), dtype=np.uint8)
     u = (np.arange(new_w) + 0.5) / su
     v = (np.arange(new_h) + 0.5) / sv
-    x0, x1, fx = taps(u, cols, filt)
-    y0, y1, fy = taps(v, rows, filt)
+    x0, x1, wx = taps(u, cols, filt)
+    y0, y1, wy = taps(v, rows, filt)
     used, inverse = np.unique(np.concatenate([y0, y1]), return_inverse=True)
     src = region[used]
-    fxc = fx[None, :, None]
-    horiz = src[:, x0] * (1.0 - fxc) + src[:, x1] * fxc
+    horiz = lerp(src[:, x0], src[:, x1], wx[None, :, None])
     top, bottom = horiz[inverse[:new_h]], horiz[inverse[new_h:]]
-    fyc = fy[:, None, None]
-    value = top * (1.0 - fyc) + bottom * fyc
-    out[off_v : off_v + new_h, off_u : off_u + new_w] = np.clip(value + 0.5, 0.0, 255.0).astype(
-        np.uint8
-    )
+    out[off_v : off_v + new_h, off_u : off_u + new_w] = finish(top, bottom, wy[:, None, None])
     return out, su, sv
 
 

@@ -5,7 +5,7 @@
 //! Sizes are computed with exact integer arithmetic where the reference code uses floats, so that
 //! borderline cases (e.g. `ceil(224.00000000000003)`) cannot change a size by one pixel.
 
-use crate::raster::{Filter, RgbRect, Tap};
+use crate::raster::{ColumnTaps, Filter, RgbRect, RowRenderer, Tap};
 
 /// A tile grid: `rows × cols` tiles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -104,8 +104,8 @@ impl Fit {
     }
 
     /// Renders the window `[row0, row0 + rows) × [col0, col0 + cols)` of the target image into
-    /// `out` (`rows × cols × 3`), sampling `src` at each target pixel centre. The sampling taps of
-    /// each column are computed once per window, not once per pixel.
+    /// `out` (`rows × cols × 3`), sampling `src` at each target pixel centre. Column taps are
+    /// computed once per window and each sampled source row is mixed along x once.
     #[allow(clippy::too_many_arguments)]
     pub fn render_window(
         &self,
@@ -118,23 +118,25 @@ impl Fit {
         out: &mut [u8],
     ) {
         let (su, sv) = (self.scale_u(), self.scale_v());
-        let col_taps: Vec<Option<Tap>> = (col0..col0 + cols)
-            .map(|tc| {
-                (tc >= self.off_u && tc < self.off_u + self.new_w).then(|| {
-                    let u = ((tc - self.off_u) as f64 + 0.5) / su;
-                    Tap::new(u, src.cols, filter)
-                })
-            })
-            .collect();
+        // Window columns inside the fitted image: [c_lo, c_hi) relative to the window.
+        let c_lo = self.off_u.clamp(col0, col0 + cols) - col0;
+        let c_hi = (self.off_u + self.new_w).clamp(col0, col0 + cols) - col0;
+        let taps = ColumnTaps::new((col0 + c_lo..col0 + c_hi).map(|tc| {
+            let u = ((tc - self.off_u) as f64 + 0.5) / su;
+            Tap::new(u, src.cols, filter)
+        }));
+        let mut renderer = RowRenderer::new(*src, &taps);
         for r in 0..rows {
             let tr = row0 + r;
             let line = &mut out[3 * r * cols..3 * (r + 1) * cols];
-            if tr < self.off_v || tr >= self.off_v + self.new_h {
+            if tr < self.off_v || tr >= self.off_v + self.new_h || c_lo == c_hi {
                 line.fill(0);
                 continue;
             }
+            line[..3 * c_lo].fill(0);
+            line[3 * c_hi..].fill(0);
             let v = ((tr - self.off_v) as f64 + 0.5) / sv;
-            src.sample_row(Tap::new(v, src.rows, filter), &col_taps, line);
+            renderer.render(Tap::new(v, src.rows, filter), &mut line[3 * c_lo..3 * c_hi]);
         }
     }
 }

@@ -1,14 +1,27 @@
 //! RGB8 rasters and the two resampling filters.
+//!
+//! Bilinear weights are fixed-point: the fraction along each axis is rounded to
+//! 1/[`WEIGHT_ONE`] (11 bits, as OpenCV's `INTER_LINEAR`), the four-neighbour mix is exact integer
+//! arithmetic and rounded to nearest once at the end. Integer weights make a tile row a short
+//! run of multiply-adds the compiler vectorises, and let another implementation reproduce every
+//! output byte without matching floating-point evaluation order.
 
 /// Resampling filter.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Filter {
     /// The source pixel that contains the sample point.
     Nearest,
-    /// Bilinear between the four nearest pixel centres, edges clamped, rounded to nearest; no
-    /// antialiasing when shrinking.
+    /// Bilinear between the four nearest pixel centres, edges clamped, with 11-bit fixed-point
+    /// weights, rounded to nearest; no antialiasing when shrinking.
     Bilinear,
 }
+
+/// Bits of a bilinear weight's fraction.
+pub const WEIGHT_BITS: u32 = 11;
+/// The weight that takes all of the second pixel.
+pub const WEIGHT_ONE: u32 = 1 << WEIGHT_BITS;
+/// Rounding term of the two-axis mix (whose scale is `WEIGHT_ONE²`).
+const ROUND: u32 = 1 << (2 * WEIGHT_BITS - 1);
 
 /// A borrowed, tightly packed RGB8 image (`height × width × 3`, row-major).
 #[derive(Debug, Clone, Copy)]
@@ -58,12 +71,13 @@ impl<'a> RgbImage<'a> {
 }
 
 /// Where a sample at one continuous coordinate reads along one axis of `n` pixels: pixels `i0`
-/// and `i1` (edges clamped) mixed with weight `w` on `i1`. Nearest is the case `i0 = i1`, `w = 0`.
-#[derive(Debug, Clone, Copy, PartialEq)]
+/// and `i1` (edges clamped) mixed with weight `w / WEIGHT_ONE` on `i1`. Nearest is the case
+/// `i0 = i1`, `w = 0`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Tap {
     pub i0: usize,
     pub i1: usize,
-    pub w: f64,
+    pub w: u32,
 }
 
 impl Tap {
@@ -72,11 +86,7 @@ impl Tap {
         match filter {
             Filter::Nearest => {
                 let i = clamp(coord);
-                Tap {
-                    i0: i,
-                    i1: i,
-                    w: 0.0,
-                }
+                Tap { i0: i, i1: i, w: 0 }
             }
             Filter::Bilinear => {
                 // Pixel centres sit at half-integers: shift so that integer positions are centres.
@@ -85,25 +95,128 @@ impl Tap {
                 Tap {
                     i0: clamp(x0),
                     i1: clamp(x0 + 1.0),
-                    w: x - x0,
+                    // x − x0 is in [0, 1): the weight is in 0..=WEIGHT_ONE.
+                    w: ((x - x0) * WEIGHT_ONE as f64 + 0.5).floor() as u32,
                 }
             }
         }
     }
 }
 
-/// Bilinear mix of the four neighbours (top-left, top-right, bottom-left, bottom-right), rounded
-/// to nearest.
+/// One axis of the mix: `a·(WEIGHT_ONE − w) + b·w` (at most 255·2¹¹).
 #[inline]
-pub fn blend(a: [u8; 3], b: [u8; 3], c: [u8; 3], d: [u8; 3], fx: f64, fy: f64) -> [u8; 3] {
+fn lerp(a: u8, b: u8, w: u32) -> u32 {
+    a as u32 * (WEIGHT_ONE - w) + b as u32 * w
+}
+
+/// The second axis of the mix on two first-axis results, rounded to nearest (at most 255·2²², no
+/// overflow in u32).
+#[inline]
+fn finish(top: u32, bottom: u32, w: u32) -> u8 {
+    ((top * (WEIGHT_ONE - w) + bottom * w + ROUND) >> (2 * WEIGHT_BITS)) as u8
+}
+
+/// Bilinear mix of the four neighbours (top-left, top-right, bottom-left, bottom-right) with
+/// fixed-point weights, rounded to nearest.
+#[inline]
+pub fn blend(a: [u8; 3], b: [u8; 3], c: [u8; 3], d: [u8; 3], wx: u32, wy: u32) -> [u8; 3] {
     let mut out = [0u8; 3];
     for k in 0..3 {
-        let top = a[k] as f64 * (1.0 - fx) + b[k] as f64 * fx;
-        let bottom = c[k] as f64 * (1.0 - fx) + d[k] as f64 * fx;
-        let value = top * (1.0 - fy) + bottom * fy;
-        out[k] = (value + 0.5).clamp(0.0, 255.0) as u8;
+        out[k] = finish(lerp(a[k], b[k], wx), lerp(c[k], d[k], wx), wy);
     }
     out
+}
+
+/// The sampling taps of a run of output columns, as byte offsets into a source row.
+#[derive(Debug, Clone, Default)]
+pub struct ColumnTaps {
+    off0: Vec<usize>,
+    off1: Vec<usize>,
+    w: Vec<u32>,
+}
+
+impl ColumnTaps {
+    pub fn new(taps: impl IntoIterator<Item = Tap>) -> ColumnTaps {
+        let mut c = ColumnTaps::default();
+        for t in taps {
+            c.off0.push(3 * t.i0);
+            c.off1.push(3 * t.i1);
+            c.w.push(t.w);
+        }
+        c
+    }
+
+    pub fn len(&self) -> usize {
+        self.w.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.w.is_empty()
+    }
+
+    /// First-axis mix of one source row at every column: `out[3c + k]` for channel k.
+    fn horizontal(&self, line: &[u8], out: &mut [u32]) {
+        for (((dst, &o0), &o1), &w) in out
+            .chunks_exact_mut(3)
+            .zip(&self.off0)
+            .zip(&self.off1)
+            .zip(&self.w)
+        {
+            let (a, b) = (&line[o0..o0 + 3], &line[o1..o1 + 3]);
+            dst[0] = lerp(a[0], b[0], w);
+            dst[1] = lerp(a[1], b[1], w);
+            dst[2] = lerp(a[2], b[2], w);
+        }
+    }
+}
+
+/// Renders rows of a resampled image one at a time, mixing each sampled source row along x once
+/// and keeping the last two: consecutive output rows usually read the same source rows.
+pub struct RowRenderer<'a> {
+    src: RgbRect<'a>,
+    cols: &'a ColumnTaps,
+    rows: [Option<usize>; 2],
+    mixed: [Vec<u32>; 2],
+}
+
+impl<'a> RowRenderer<'a> {
+    pub fn new(src: RgbRect<'a>, cols: &'a ColumnTaps) -> RowRenderer<'a> {
+        let n = 3 * cols.len();
+        RowRenderer {
+            src,
+            cols,
+            rows: [None, None],
+            mixed: [vec![0; n], vec![0; n]],
+        }
+    }
+
+    /// The slot holding source row `row` mixed along x, computing it into a slot other than
+    /// `keep` when it is not there.
+    fn slot(&mut self, row: usize, keep: Option<usize>) -> usize {
+        if let Some(s) = self.rows.iter().position(|&r| r == Some(row)) {
+            return s;
+        }
+        let s = if keep == Some(0) { 1 } else { 0 };
+        let base = 3 * ((self.src.row0 + row) * self.src.stride + self.src.col0);
+        let line = &self.src.data[base..base + 3 * self.src.cols];
+        self.cols.horizontal(line, &mut self.mixed[s]);
+        self.rows[s] = Some(row);
+        s
+    }
+
+    /// One output row (`3 · cols.len()` bytes) sampled at the vertical tap `row`.
+    pub fn render(&mut self, row: Tap, out: &mut [u8]) {
+        let s0 = self.slot(row.i0, None);
+        let s1 = if row.i1 == row.i0 {
+            s0
+        } else {
+            self.slot(row.i1, Some(s0))
+        };
+        let (top, bottom) = (&self.mixed[s0], &self.mixed[s1]);
+        for ((dst, &t), &b) in out.iter_mut().zip(top).zip(bottom) {
+            *dst = finish(t, b, row.w);
+        }
+    }
 }
 
 /// A rectangle inside a larger RGB8 buffer of `stride` pixels per row. Sampling outside the
@@ -139,28 +252,6 @@ impl RgbRect<'_> {
             x.w,
             y.w,
         )
-    }
-
-    /// One output row: `out[c] = sample(u_c, v)` for precomputed column taps (`None` = zero).
-    pub fn sample_row(&self, row: Tap, cols: &[Option<Tap>], out: &mut [u8]) {
-        let base0 = 3 * ((self.row0 + row.i0) * self.stride + self.col0);
-        let base1 = 3 * ((self.row0 + row.i1) * self.stride + self.col0);
-        let line0 = &self.data[base0..base0 + 3 * self.cols];
-        let line1 = &self.data[base1..base1 + 3 * self.cols];
-        let at = |line: &[u8], i: usize| [line[3 * i], line[3 * i + 1], line[3 * i + 2]];
-        for (dst, tap) in out.chunks_exact_mut(3).zip(cols) {
-            match tap {
-                None => dst.fill(0),
-                Some(x) => dst.copy_from_slice(&blend(
-                    at(line0, x.i0),
-                    at(line0, x.i1),
-                    at(line1, x.i0),
-                    at(line1, x.i1),
-                    x.w,
-                    row.w,
-                )),
-            }
-        }
     }
 
     /// Copies the rectangle into a packed `rows × cols × 3` buffer.

@@ -42,6 +42,33 @@ impl Tensor {
         }
     }
 
+    /// Makes this an f32 tensor of `shape` holding a copy of `data`, reusing its buffer: a
+    /// tensor refilled every step allocates only while it grows.
+    pub fn set_f32(&mut self, shape: &[usize], data: &[f32]) {
+        match &mut self.data {
+            TensorData::F32(v) => {
+                v.clear();
+                v.extend_from_slice(data);
+            }
+            other => *other = TensorData::F32(data.to_vec()),
+        }
+        self.shape.clear();
+        self.shape.extend_from_slice(shape);
+    }
+
+    /// [`Tensor::set_f32`] for i64 data.
+    pub fn set_i64(&mut self, shape: &[usize], data: impl IntoIterator<Item = i64>) {
+        match &mut self.data {
+            TensorData::I64(v) => {
+                v.clear();
+                v.extend(data);
+            }
+            other => *other = TensorData::I64(data.into_iter().collect()),
+        }
+        self.shape.clear();
+        self.shape.extend_from_slice(shape);
+    }
+
     pub fn dtype(&self) -> DType {
         match self.data {
             TensorData::F32(_) => DType::Float32,

@@ -377,15 +377,31 @@ impl PluginInstance {
 /// poisons every later attention score), so the host refuses them at the boundary, naming the
 /// tensor and the element.
 fn non_finite(v: &TensorView<'_>) -> Option<String> {
-    fn first_bad<T: Copy + Into<f64>>(data: &[T]) -> Option<(usize, f64)> {
-        data.iter()
-            .map(|&x| x.into())
-            .enumerate()
-            .find(|(_, x)| !x.is_finite())
+    /// The first element that is NaN or infinite. Outputs are scanned on every call (a crop
+    /// tensor is megabytes), so blocks are checked branch-free, which vectorises, and only a bad
+    /// block is searched for the element.
+    fn first_bad<T: Copy + Into<f64>>(
+        data: &[T],
+        finite: impl Fn(T) -> bool,
+    ) -> Option<(usize, f64)> {
+        const BLOCK: usize = 512;
+        for (b, block) in data.chunks(BLOCK).enumerate() {
+            if !block.iter().fold(true, |ok, &x| ok & finite(x)) {
+                let (i, &x) = block.iter().enumerate().find(|(_, &x)| !finite(x))?;
+                return Some((b * BLOCK + i, x.into()));
+            }
+        }
+        None
     }
     let bad = match v.dtype {
-        DType::F32 => v.as_slice::<f32>().ok().and_then(first_bad),
-        DType::F64 => v.as_slice::<f64>().ok().and_then(first_bad),
+        DType::F32 => v
+            .as_slice::<f32>()
+            .ok()
+            .and_then(|d| first_bad(d, f32::is_finite)),
+        DType::F64 => v
+            .as_slice::<f64>()
+            .ok()
+            .and_then(|d| first_bad(d, f64::is_finite)),
         _ => None,
     }?;
     let (index, value) = bad;

@@ -123,6 +123,26 @@ impl Shared {
 }
 
 /// The features of the current step, kept for the re-decision after ASK.
+/// The sta graph's four inputs.
+struct StaInputs {
+    query: Tensor,
+    context: Tensor,
+    mask: Tensor,
+    step_index: Tensor,
+}
+
+impl Default for StaInputs {
+    fn default() -> StaInputs {
+        let empty = || Tensor::f32([0], Vec::new());
+        StaInputs {
+            query: empty(),
+            context: empty(),
+            mask: empty(),
+            step_index: Tensor::i64([0], Vec::new()),
+        }
+    }
+}
+
 struct StepFeatures {
     step: usize,
     view_tokens: Tensor,
@@ -139,6 +159,8 @@ pub(crate) struct EpisodeState {
     sta: PluginInstance,
     pnaq: PluginInstance,
     packed: Vec<u8>,
+    /// The sta graph's inputs, refilled from the cropper's outputs every step.
+    sta_inputs: StaInputs,
     features: Option<StepFeatures>,
     dialogue_cache: Option<(String, TextStates)>,
     last_progress: Option<f32>,
@@ -171,6 +193,7 @@ impl EpisodeState {
             sta: nav.plugins.instantiate("history_cropper", &json!({}))?,
             pnaq: nav.plugins.instantiate("decision", &pnaq_overrides)?,
             packed: Vec::new(),
+            sta_inputs: StaInputs::default(),
             features: None,
             dialogue_cache: None,
             last_progress: None,
@@ -245,35 +268,32 @@ impl EpisodeState {
             ));
         }
         let steps = qd[0];
-        let inputs = if steps > 0 {
-            let idx: Vec<i64> = temporal
-                .iter()
-                .map(|&i| i.clamp(0, sh.max_temporal_index))
-                .collect();
-            Some((
-                Tensor::f32(q_shape.dims().to_vec(), q.to_vec()),
-                Tensor::f32(c_shape.dims().to_vec(), ctx.to_vec()),
-                Tensor::f32(m_shape.dims().to_vec(), mask.to_vec()),
-                Tensor::i64([steps, 1], idx),
-            ))
-        } else {
-            None
-        };
+        if steps > 0 {
+            let si = &mut self.sta_inputs;
+            si.query.set_f32(q_shape.dims(), q);
+            si.context.set_f32(c_shape.dims(), ctx);
+            si.mask.set_f32(m_shape.dims(), mask);
+            si.step_index.set_i64(
+                &[steps, 1],
+                temporal.iter().map(|&i| i.clamp(0, sh.max_temporal_index)),
+            );
+        }
         drop(out);
         timings.add("sta", t);
 
-        let (history, history_mask) = match inputs {
-            None => (
+        let (history, history_mask) = match steps {
+            0 => (
                 Tensor::f32([1, 1, d], vec![0.0; d]),
                 Tensor::f32([1, 1], vec![0.0]),
             ),
-            Some((q, ctx, mask, idx)) => {
+            _ => {
                 let t = Instant::now();
+                let si = &self.sta_inputs;
                 let mut out = sh.sta_graph.run(&[
-                    ("query", &q),
-                    ("context", &ctx),
-                    ("context_mask", &mask),
-                    ("step_index", &idx),
+                    ("query", &si.query),
+                    ("context", &si.context),
+                    ("context_mask", &si.mask),
+                    ("step_index", &si.step_index),
                 ])?;
                 timings.add("sta_graph", t);
                 let h = out.remove("history").expect("declared output");
