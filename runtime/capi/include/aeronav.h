@@ -211,6 +211,14 @@ typedef struct aeronav_params {
      * Asking also needs a bundle with a decoder graph.
      */
     bool ask_enabled;
+    /**
+     * 1 (default): the navigator may end an episode with STOP; 0: it never stops by itself and
+     * only the pipeline's step limit ends an episode (soaks, hosts that land the drone
+     * themselves). Other values are AERONAV_ERR_INVALID_ARGUMENT. Added after the first version
+     * (an int32_t, so that it lies beyond that version's struct_size): callers whose
+     * struct_size does not cover it get 1.
+     */
+    int32_t may_stop;
 } aeronav_params;
 
 /**

@@ -67,10 +67,17 @@ pub struct aeronav_params {
     /// Whether the navigator may ask questions (true by default; set false when no one can answer).
     /// Asking also needs a bundle with a decoder graph.
     pub ask_enabled: bool,
+    /// 1 (default): the navigator may end an episode with STOP; 0: it never stops by itself and
+    /// only the pipeline's step limit ends an episode (soaks, hosts that land the drone
+    /// themselves). Other values are AERONAV_ERR_INVALID_ARGUMENT. Added after the first version
+    /// (an int32_t, so that it lies beyond that version's struct_size): callers whose
+    /// struct_size does not cover it get 1.
+    pub may_stop: i32,
 }
 
-/// The size of the first published aeronav_params; smaller struct_size values are refused.
-pub(crate) const PARAMS_V1_SIZE: usize = std::mem::size_of::<aeronav_params>();
+/// The size of the first published aeronav_params (everything before `may_stop`); smaller
+/// struct_size values are refused.
+pub(crate) const PARAMS_V1_SIZE: usize = std::mem::offset_of!(aeronav_params, may_stop);
 
 impl aeronav_params {
     pub(crate) fn defaults() -> aeronav_params {
@@ -83,6 +90,7 @@ impl aeronav_params {
             variants: std::ptr::null(),
             intra_op_threads: 0,
             ask_enabled: o.ask,
+            may_stop: i32::from(o.may_stop),
         }
     }
 }
@@ -290,6 +298,19 @@ pub(crate) unsafe fn navigator_options(p: *const aeronav_params) -> CallResult<N
             )))
         }
     };
+    let may_stop = if size >= std::mem::offset_of!(aeronav_params, may_stop) + 4 {
+        match std::ptr::read(std::ptr::addr_of!((*p).may_stop)) {
+            0 => false,
+            1 => true,
+            v => {
+                return Err(Failure::argument(format!(
+                    "params->may_stop: expected 0 or 1, found {v}"
+                )))
+            }
+        }
+    } else {
+        NavigatorOptions::default().may_stop
+    };
     let threads = std::ptr::read(std::ptr::addr_of!((*p).intra_op_threads));
     if threads < 0 {
         return Err(Failure::argument(format!(
@@ -308,6 +329,7 @@ pub(crate) unsafe fn navigator_options(p: *const aeronav_params) -> CallResult<N
     let mut options = NavigatorOptions {
         pipeline,
         ask,
+        may_stop,
         plugin_dirs,
         ..NavigatorOptions::default()
     };

@@ -37,6 +37,58 @@ fn version_abi_and_default_params() {
     assert!(p.ort_library_path.is_null() && p.plugin_dir.is_null() && p.variants.is_null());
     assert_eq!(p.intra_op_threads, 0);
     assert!(p.ask_enabled);
+    assert_eq!(p.may_stop, 1);
+}
+
+/// The kinds of the decisions of one episode of `max` steps on `nav` (ends at the first STOP).
+fn decision_kinds(nav: *mut aeronav_navigator, max: usize) -> Vec<aeronav_action> {
+    let mut p = pose(0.0, 0.0, 50.0, 0.0);
+    let ep = begin(nav, "fly north", p);
+    let img = TestImage::new(40, 40, 0, 4);
+    let mut kinds = Vec::new();
+    for _ in 0..max {
+        let mut d = empty_decision();
+        let s = unsafe { aeronav_episode_step(ep, &img.view(), &p, &mut d) };
+        expect_status(s, AERONAV_OK, &[]);
+        kinds.push(d.action);
+        if d.action != AERONAV_ACTION_MOVE {
+            break;
+        }
+        p = d.target;
+    }
+    aeronav_episode_free(ep);
+    kinds
+}
+
+#[test]
+fn may_stop_off_runs_to_the_step_limit_and_a_first_version_caller_keeps_the_default() {
+    let tmp = tempfile::tempdir().unwrap();
+    // The tiny bundle's untrained stop head stops at once; 6 steps before the step limit.
+    let dir = derived_bundle(&bundle("tiny"), &tmp.path().join("tiny"), |m| {
+        pnaq_config(m).insert("max_steps".into(), 6.into());
+    });
+    let nav = open_navigator(&dir, |_| {});
+    assert_eq!(decision_kinds(nav, 10), [AERONAV_ACTION_STOP]);
+    aeronav_navigator_free(nav);
+
+    let nav = open_navigator(&dir, |p| p.may_stop = 0);
+    let kinds = decision_kinds(nav, 10);
+    assert_eq!(kinds.len(), 7, "{kinds:?}");
+    assert!(
+        kinds[..6].iter().all(|&k| k == AERONAV_ACTION_MOVE),
+        "{kinds:?}"
+    );
+    assert_eq!(kinds[6], AERONAV_ACTION_STOP, "the step limit ends it");
+    aeronav_navigator_free(nav);
+
+    // A caller compiled against the first version: its struct ends before may_stop, whatever
+    // lies there is not read.
+    let nav = open_navigator(&dir, |p| {
+        p.struct_size = std::mem::offset_of!(aeronav_params, may_stop) as u32;
+        p.may_stop = 7;
+    });
+    assert_eq!(decision_kinds(nav, 10), [AERONAV_ACTION_STOP]);
+    aeronav_navigator_free(nav);
 }
 
 #[test]
@@ -84,6 +136,15 @@ fn navigator_new_rejects_each_bad_argument() {
             s,
             AERONAV_ERR_INVALID_ARGUMENT,
             &["params->ask_enabled", "found 2"],
+        );
+
+        let mut bad = params;
+        bad.may_stop = 2;
+        let s = aeronav_navigator_new(dir.as_ptr(), &bad, &mut nav);
+        expect_status(
+            s,
+            AERONAV_ERR_INVALID_ARGUMENT,
+            &["params->may_stop", "found 2"],
         );
 
         let mut bad = params;
