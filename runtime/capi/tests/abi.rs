@@ -111,56 +111,35 @@ fn navigator_new_rejects_each_bad_argument() {
         let s = aeronav_navigator_new(dir.as_ptr(), &params, null_mut());
         expect_status(s, AERONAV_ERR_INVALID_ARGUMENT, &["out", "NULL"]);
 
+        let refused = |p: &aeronav_params, fragments: &[&str]| {
+            let mut nav: *mut aeronav_navigator = 8 as *mut _;
+            let s = aeronav_navigator_new(dir.as_ptr(), p, &mut nav);
+            expect_status(s, AERONAV_ERR_INVALID_ARGUMENT, fragments);
+            assert!(nav.is_null(), "*out is set to NULL on failure");
+        };
         let mut small = params;
         small.struct_size = 8;
-        let s = aeronav_navigator_new(dir.as_ptr(), &small, &mut nav);
-        expect_status(
-            s,
-            AERONAV_ERR_INVALID_ARGUMENT,
-            &["params->struct_size", "found 8"],
-        );
+        refused(&small, &["params->struct_size", "found 8"]);
 
         // Values C can put in an enum or bool field that Rust could not represent.
         let mut bad = params;
         (std::ptr::addr_of_mut!(bad.pipeline) as *mut u32).write(7);
-        let s = aeronav_navigator_new(dir.as_ptr(), &bad, &mut nav);
-        expect_status(
-            s,
-            AERONAV_ERR_INVALID_ARGUMENT,
-            &["params->pipeline", "found 7"],
-        );
+        refused(&bad, &["params->pipeline", "found 7"]);
         let mut bad = params;
         (std::ptr::addr_of_mut!(bad.ask_enabled) as *mut u8).write(2);
-        let s = aeronav_navigator_new(dir.as_ptr(), &bad, &mut nav);
-        expect_status(
-            s,
-            AERONAV_ERR_INVALID_ARGUMENT,
-            &["params->ask_enabled", "found 2"],
-        );
-
+        refused(&bad, &["params->ask_enabled", "found 2"]);
         let mut bad = params;
         bad.may_stop = 2;
-        let s = aeronav_navigator_new(dir.as_ptr(), &bad, &mut nav);
-        expect_status(
-            s,
-            AERONAV_ERR_INVALID_ARGUMENT,
-            &["params->may_stop", "found 2"],
-        );
+        refused(&bad, &["params->may_stop", "found 2"]);
 
         let mut bad = params;
         bad.intra_op_threads = -3;
-        let s = aeronav_navigator_new(dir.as_ptr(), &bad, &mut nav);
-        expect_status(s, AERONAV_ERR_INVALID_ARGUMENT, &["intra_op_threads", "-3"]);
+        refused(&bad, &["intra_op_threads", "-3"]);
 
         let garbage = cstring("decoder");
         let mut bad = params;
         bad.variants = garbage.as_ptr();
-        let s = aeronav_navigator_new(dir.as_ptr(), &bad, &mut nav);
-        expect_status(
-            s,
-            AERONAV_ERR_INVALID_ARGUMENT,
-            &["params->variants", "`decoder`"],
-        );
+        refused(&bad, &["params->variants", "`decoder`"]);
 
         let unknown = cstring("vision=no_such_variant");
         let mut bad = params;
