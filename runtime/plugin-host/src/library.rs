@@ -84,24 +84,31 @@ unsafe fn c_text(
 
 /// Opens and verifies the library at `path`. With a pin, the file is hashed first and refused on
 /// a mismatch without ever being mapped; on Linux the very file that was hashed (the open file
-/// descriptor) is what gets loaded, so it cannot be swapped in between.
+/// descriptor) is what gets loaded, so it cannot be swapped in between. Without a pin the hash is
+/// for the report only, and is taken once the file has proved to be a plugin: a search directory
+/// also holds other libraries (`cargo build` puts the C ABI's 60 MB libaeronav.so next to the
+/// plugins), and hashing each of them for every plugin looked up cost ≈ 90 ms of start-up.
 pub(crate) fn open(path: &Path, pin: Option<&Pin<'_>>) -> Result<Loaded, PluginError> {
     let mut file = File::open(path).map_err(|source| PluginError::Read {
         path: path.to_path_buf(),
         source,
     })?;
-    let sha256 = sha256_hex(&mut file, path)?;
-    if let Some(pin) = pin {
-        if pin.sha256 != sha256 {
-            return Err(PluginError::Sha256Mismatch {
-                path: path.to_path_buf(),
-                kind: pin.kind,
-                id: pin.id.to_string(),
-                expected: pin.sha256.to_string(),
-                found: sha256,
-            });
+    let pinned_sha256 = match pin {
+        None => None,
+        Some(pin) => {
+            let sha256 = sha256_hex(&mut file, path)?;
+            if pin.sha256 != sha256 {
+                return Err(PluginError::Sha256Mismatch {
+                    path: path.to_path_buf(),
+                    kind: pin.kind,
+                    id: pin.id.to_string(),
+                    expected: pin.sha256.to_string(),
+                    found: sha256,
+                });
+            }
+            Some(sha256)
         }
-    }
+    };
     let load_path: PathBuf = match pin {
         #[cfg(target_os = "linux")]
         Some(_) => {
@@ -116,7 +123,6 @@ pub(crate) fn open(path: &Path, pin: Option<&Pin<'_>>) -> Result<Loaded, PluginE
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
-    drop(file);
 
     // SAFETY: the symbol's type is the ABI's entry type; the descriptor is read field by field
     // after its version and size are known.
@@ -167,6 +173,10 @@ pub(crate) fn open(path: &Path, pin: Option<&Pin<'_>>) -> Result<Loaded, PluginE
             reset: d.reset.ok_or_else(|| missing("reset"))?,
             process: d.process.ok_or_else(|| missing("process"))?,
             last_error: d.last_error.ok_or_else(|| missing("last_error"))?,
+        };
+        let sha256 = match pinned_sha256 {
+            Some(sha256) => sha256,
+            None => sha256_hex(&mut file, path)?,
         };
         Ok(Loaded {
             info: PluginInfo {
