@@ -188,16 +188,17 @@ def taps(coord, n, filt):
     weight of i1 in 1/WEIGHT_ONE (11-bit fixed point, as plugins/hstf)."""
     if filt == "nearest":
         i = np.minimum(np.maximum(coord, 0.0).astype(np.int64), n - 1)
-        return i, i, np.zeros(np.shape(coord), dtype=np.int64)
+        return i, i, np.zeros(np.shape(coord), dtype=np.int32)
     x = coord - 0.5
     x0 = np.floor(x)
     i0 = np.minimum(np.maximum(x0, 0.0).astype(np.int64), n - 1)
     i1 = np.minimum(np.maximum(x0 + 1.0, 0.0).astype(np.int64), n - 1)
-    return i0, i1, np.floor((x - x0) * WEIGHT_ONE + 0.5).astype(np.int64)
+    return i0, i1, np.floor((x - x0) * WEIGHT_ONE + 0.5).astype(np.int32)
 
 
 def lerp(a, b, w):
-    return a.astype(np.int64) * (WEIGHT_ONE - w) + b.astype(np.int64) * w
+    # int32 is enough (at most 255 * 2**22 + 2**21 < 2**31 after `finish`) and twice as fast as int64.
+    return a.astype(np.int32) * (WEIGHT_ONE - w) + b.astype(np.int32) * w
 
 
 def finish(top, bottom, w):
