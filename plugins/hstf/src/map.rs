@@ -247,14 +247,45 @@ impl GlobalMap {
         let mut stats = PasteStats::default();
         let (mut r_min, mut r_max, mut c_min, mut c_max) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
         let (wf, hf) = (w as f64, h as f64);
+        // The products of the column offsets with cos / sin, once per column (the same values the
+        // per-pixel expression below would compute).
+        let (dx_cos, dx_sin): (Vec<f64>, Vec<f64>) = (col_lo..=col_hi)
+            .map(|col| {
+                let dx = x_min + (col as f64 + 0.5) * mpp - pose.x;
+                (dx * cos_h, dx * sin_h)
+            })
+            .unzip();
+        // Along a row the view coordinates are linear in the column: only columns near the
+        // footprint's chord are tested (two columns of margin; the exact test is still per pixel).
+        let (du, dv) = (k * mpp * cos_h, -k * mpp * sin_h);
+        let span = |f0: f64, slope: f64, hi: f64| -> (f64, f64) {
+            if slope.abs() < 1e-6 {
+                // Nearly constant along the row: test every column (rounding could matter more
+                // than the margin).
+                return (f64::NEG_INFINITY, f64::INFINITY);
+            }
+            let (a, b) = (-f0 / slope, (hi - f0) / slope);
+            (a.min(b), a.max(b))
+        };
         for row in row_lo..=row_hi {
             let dy = y_max - (row as f64 + 0.5) * mpp - pose.y;
+            let (dy_sin, dy_cos) = (dy * sin_h, dy * cos_h);
             let inside_rows = row >= 0 && (row as usize) < n;
-            for col in col_lo..=col_hi {
-                let dx = x_min + (col as f64 + 0.5) * mpp - pose.x;
+            let u0 = k * (dx_cos[0] - dy_sin) + wf / 2.0;
+            let v0 = hf / 2.0 - k * (dx_sin[0] + dy_cos);
+            let (ua, ub) = span(u0, du, wf);
+            let (va, vb) = span(v0, dv, hf);
+            let (lo, hi) = (ua.max(va) - 2.0, ub.min(vb) + 2.0);
+            if lo > hi {
+                continue;
+            }
+            let last = (col_hi - col_lo) as f64;
+            let (first_i, last_i) = (lo.max(0.0).floor() as i64, hi.min(last).ceil() as i64);
+            for i in first_i..=last_i {
+                let (col, iu) = (col_lo + i, i as usize);
                 // Position of the canvas pixel centre in view pixel coordinates.
-                let uc = k * (dx * cos_h - dy * sin_h) + wf / 2.0;
-                let vr = hf / 2.0 - k * (dx * sin_h + dy * cos_h);
+                let uc = k * (dx_cos[iu] - dy_sin) + wf / 2.0;
+                let vr = hf / 2.0 - k * (dx_sin[iu] + dy_cos);
                 if !(uc >= 0.0 && uc < wf && vr >= 0.0 && vr < hf) {
                     continue;
                 }
