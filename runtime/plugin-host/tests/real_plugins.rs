@@ -350,3 +350,37 @@ fn the_first_directory_wins() {
     assert_eq!(inst.info().path.parent().unwrap(), first.path());
     assert_eq!(sp.discover().plugins.len(), 2, "both are listed, in order");
 }
+
+#[test]
+fn four_pinned_plugins_load_one_after_another_each_its_own_library() {
+    // A pinned library is loaded through its open file descriptor (/proc/self/fd/N); the dynamic
+    // loader matches already-loaded libraries by that name, so a reused descriptor number must
+    // not hand back the previous plugin.
+    let (dir, sp) = search_path_with_all();
+    let wanted = [
+        (PluginKind::MapBuilder, "aeronav.hstf", "libaeronav_hstf.so"),
+        (
+            PluginKind::HistoryCropper,
+            "aeronav.sta",
+            "libaeronav_sta.so",
+        ),
+        (PluginKind::Decision, "aeronav.pnaq", "libaeronav_pnaq.so"),
+        (
+            PluginKind::ActionGrouping,
+            "aeronav.action_grouping",
+            "libaeronav_action_grouping.so",
+        ),
+    ];
+    let mut loaded = Vec::new();
+    for (kind, id, file) in wanted {
+        let spec = PluginSpec {
+            sha256: Some(common::sha256_of(&dir.path().join(file))),
+            ..PluginSpec::new(kind, id)
+        };
+        let lib = sp
+            .open(&spec)
+            .unwrap_or_else(|e| panic!("{id} pinned: {e}"));
+        assert_eq!((lib.info().kind, lib.info().id.as_str()), (kind, id));
+        loaded.push(lib);
+    }
+}
