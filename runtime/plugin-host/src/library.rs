@@ -22,31 +22,8 @@ pub(crate) struct Functions {
 pub(crate) struct Loaded {
     pub info: PluginInfo,
     pub fns: Functions,
-    // Closed (dlclose) when the last Arc goes; instances hold one.
-    library: Option<libloading::Library>,
-    // A pinned library is loaded as /proc/self/fd/N, and the dynamic loader hands back any
-    // library it already has under that name (even one dlclose did not unmap), so N must never
-    // name another file: the descriptor stays open while the library is loaded and is then
-    // retired, never closed. One descriptor per pinned load, for the life of the process.
-    file: Option<File>,
-    loaded_by_descriptor: bool,
-}
-
-/// Descriptors whose /proc/self/fd names were used to load a library (see `Loaded::file`).
-static RETIRED_DESCRIPTORS: std::sync::Mutex<Vec<File>> = std::sync::Mutex::new(Vec::new());
-
-impl Drop for Loaded {
-    fn drop(&mut self) {
-        drop(self.library.take());
-        if let Some(file) = self.file.take() {
-            if self.loaded_by_descriptor {
-                RETIRED_DESCRIPTORS
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .push(file);
-            }
-        }
-    }
+    // Dropped last (dlclose) by whoever holds the last Arc; instances hold one.
+    _library: libloading::Library,
 }
 
 /// The sha256 a library must have, and whom it is for (for the error message).
@@ -136,11 +113,19 @@ pub(crate) fn open(path: &Path, pin: Option<&Pin<'_>>) -> Result<Loaded, PluginE
         #[cfg(target_os = "linux")]
         Some(_) => {
             use std::os::fd::AsRawFd;
-            PathBuf::from(format!("/proc/self/fd/{}", file.as_raw_fd()))
+            // The dynamic loader hands back any library it already has under a name, and
+            // /proc/self/fd/N names whatever N is now: N must never name another file, so the
+            // descriptor that names this one is never closed (one per pinned load).
+            let named = file.try_clone().map_err(|source| PluginError::Read {
+                path: path.to_path_buf(),
+                source,
+            })?;
+            let name = PathBuf::from(format!("/proc/self/fd/{}", named.as_raw_fd()));
+            std::mem::forget(named);
+            name
         }
         _ => path.to_path_buf(),
     };
-    let loaded_by_descriptor = load_path.as_path() != path;
     // SAFETY: loading a library runs its initialisers; only files from the configured search
     // directories (and, when pinned, with the pinned hash) get here.
     let library = unsafe { dlopen(&load_path) }.map_err(|e| PluginError::Open {
@@ -213,9 +198,7 @@ pub(crate) fn open(path: &Path, pin: Option<&Pin<'_>>) -> Result<Loaded, PluginE
                 sha256,
             },
             fns,
-            library: Some(library),
-            file: Some(file),
-            loaded_by_descriptor,
+            _library: library,
         })
     }
 }

@@ -122,7 +122,6 @@ impl Shared {
     }
 }
 
-/// The features of the current step, kept for the re-decision after ASK.
 /// The sta graph's four inputs.
 struct StaInputs {
     query: Tensor,
@@ -143,6 +142,7 @@ impl Default for StaInputs {
     }
 }
 
+/// The features of the current step, kept for the re-decision after ASK.
 struct StepFeatures {
     step: usize,
     view_tokens: Tensor,
