@@ -353,17 +353,31 @@ fn example_is_clean_under_valgrind_on_tiny_aerialvla() {
 
 #[test]
 fn example_is_clean_under_valgrind_on_tiny_citynav() {
+    // The episode ends at the pipeline's own step limit, a STOP decided without running a graph,
+    // as the AerialVLA case does. Exiting right after a graph run races ONNX Runtime's global
+    // pool workers, still spinning, against its static destructors (an invalid read inside
+    // libonnxruntime under valgrind, about one run in two); that is not aeronav's memory.
+    let tmp = tempfile::tempdir().unwrap();
+    let tiny = derived_bundle(&bundle("tiny"), &tmp.path().join("tiny"), |m| {
+        m["pipelines"]["citynav"]["max_steps"] = 3.into();
+    });
     let out = under_valgrind(
-        &bundle("tiny"),
+        &tiny,
         &[
             "--pipeline",
             "citynav",
             "--threads",
             "1",
             "--max-steps",
-            "3",
+            "10",
         ],
     );
     assert!(out.contains("pipeline citynav"), "{out}");
-    assert_eq!(decisions(&out).len(), 3, "{out}");
+    let d = decisions(&out);
+    assert!(d.len() >= 2, "{out}");
+    assert!(
+        d[..d.len() - 1].iter().all(|l| l.contains(": MOVE to (")),
+        "{out}"
+    );
+    assert!(d[d.len() - 1].contains("STOP (maximum steps)"), "{out}");
 }
