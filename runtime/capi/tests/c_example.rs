@@ -353,10 +353,9 @@ fn example_is_clean_under_valgrind_on_tiny_aerialvla() {
 
 #[test]
 fn example_is_clean_under_valgrind_on_tiny_citynav() {
-    // The episode ends at the pipeline's own step limit, a STOP decided without running a graph,
-    // as the AerialVLA case does. Exiting right after a graph run races ONNX Runtime's global
-    // pool workers, still spinning, against its static destructors (an invalid read inside
-    // libonnxruntime under valgrind, about one run in two); that is not aeronav's memory.
+    // The episode ends at the pipeline's own step limit, as the AerialVLA case does. ONNX
+    // Runtime's pool workers may still be spinning at exit and read its freed statics: that error
+    // is suppressed in valgrind.supp (see there), not avoided here.
     let tmp = tempfile::tempdir().unwrap();
     let tiny = derived_bundle(&bundle("tiny"), &tmp.path().join("tiny"), |m| {
         m["pipelines"]["citynav"]["max_steps"] = 3.into();
