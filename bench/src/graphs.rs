@@ -75,7 +75,8 @@ pub struct GenerationResult {
 }
 
 /// The navigator's question prompt for a typical situation of `instruction`, as the AerialVLA
-/// pipeline fills it.
+/// pipeline fills it. The manifest's `question_prefix` is left out: started with it, the decoder
+/// ends its question after a few tokens, too few decode steps to time.
 pub fn question_prompt(bundle: &Bundle, instruction: &str) -> String {
     let template = bundle
         .manifest

@@ -54,6 +54,11 @@ QUESTION_PROMPT = (
     "Conversation so far:\n{dialogue}\n"
     "You are not sure where to go. Write one short question to the commander about where to fly next."
 )
+# The drone's reply starts with these words and the decoder continues them. Without a start,
+# SmolLM2-135M mostly echoed the transcript or the instruction (the commander then had nothing to
+# answer); started, it writes the rest of a question about the way, e.g. "Which way should I fly,
+# and how far is it?" or "Which way is the next destination?".
+QUESTION_PREFIX = "Where is"
 
 
 class BuildError(RuntimeError):
@@ -397,7 +402,7 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
     gen = reports["decoder"]["generation"]
     mf.set_generation(m, chat_template=gen["chat_template"], bos_token_id=gen["bos_token_id"],
                       eos_token_ids=gen["eos_token_ids"], context_length=gen["context_length"],
-                      question_prompt=QUESTION_PROMPT)
+                      question_prompt=QUESTION_PROMPT, question_prefix=QUESTION_PREFIX)
     report_path = out / "build_report.json"
     report = {
         "builder_source_sha256": b.source_hash,

@@ -202,7 +202,8 @@ def add_tokenizer(manifest: dict, name: str, path: Path, max_length: int | None 
 
 
 def set_generation(manifest: dict, *, chat_template: str | None, bos_token_id: int | None, eos_token_ids: list[int],
-                   context_length: int | None, question_prompt: str | None) -> dict:
+                   context_length: int | None, question_prompt: str | None,
+                   question_prefix: str | None = None) -> dict:
     generation = {"eos_token_ids": [int(t) for t in eos_token_ids]}
     if chat_template is not None:
         generation["chat_template"] = chat_template
@@ -212,6 +213,8 @@ def set_generation(manifest: dict, *, chat_template: str | None, bos_token_id: i
         generation["context_length"] = int(context_length)
     if question_prompt is not None:
         generation["question_prompt"] = question_prompt
+    if question_prefix is not None:
+        generation["question_prefix"] = question_prefix
     manifest["generation"] = generation
     return generation
 

@@ -212,7 +212,16 @@ fn default_bundle_asks_then_decides_again_at_the_same_step_without_asking_twice(
     let Action::Ask { question } = &first.action else {
         panic!("expected ASK, got {:?}", first.action)
     };
-    assert!(!question.trim().is_empty());
+    // The manifest's question_prefix starts the reply and the decoder writes the rest.
+    let manifest: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(default_bundle().join("manifest.json")).unwrap(),
+    )
+    .unwrap();
+    let prefix = manifest["generation"]["question_prefix"].as_str().unwrap();
+    assert!(
+        question.starts_with(prefix) && question.trim().len() > prefix.len(),
+        "{question:?} should be {prefix:?} continued by the decoder"
+    );
     assert!(first.timings.get("decoder") > 0.0);
     ep.answer("Head north about 80 meters; it is just past the pond.")
         .unwrap();

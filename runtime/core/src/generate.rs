@@ -133,6 +133,7 @@ impl Generator {
                 eos_token_ids: Vec::new(),
                 context_length: None,
                 question_prompt: None,
+                question_prefix: None,
             });
         let layers = graph
             .spec

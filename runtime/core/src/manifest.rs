@@ -168,6 +168,10 @@ pub struct GenerationSpec {
     /// The prompt with which the navigator asks its commander a question.
     #[serde(default)]
     pub question_prompt: Option<String>,
+    /// The first words of the drone's reply: the chat prompt ends with them and the decoder
+    /// continues them, so a small model writes a question instead of echoing the transcript.
+    #[serde(default)]
+    pub question_prefix: Option<String>,
 }
 
 impl Manifest {

@@ -28,6 +28,8 @@ pub(crate) struct Shared {
     text: TextEncoder,
     generator: Option<Generator>,
     question_prompt: String,
+    /// The start of every decoder-written question (`generation.question_prefix`; may be empty).
+    question_prefix: String,
     /// Questions used in turn instead of the decoder (empty: the decoder writes them).
     fixed_questions: Vec<String>,
     sta_graph: Arc<LoadedGraph>,
@@ -97,11 +99,19 @@ impl Shared {
             .as_ref()
             .and_then(|g| g.question_prompt.clone())
             .unwrap_or_else(|| DEFAULT_QUESTION_PROMPT.to_string());
+        let question_prefix = bundle
+            .bundle
+            .manifest
+            .generation
+            .as_ref()
+            .and_then(|g| g.question_prefix.clone())
+            .unwrap_or_default();
         let model_dim = super::model_dim(bundle)?;
         Ok(Shared {
             text: TextEncoder::new(bundle)?,
             generator,
             question_prompt,
+            question_prefix,
             fixed_questions: match &options.questions {
                 QuestionSource::Fixed(list) => list.clone(),
                 QuestionSource::Decoder => Vec::new(),
@@ -544,7 +554,8 @@ impl EpisodeState {
             .replace("{instruction}", shown.instruction.trim())
             .replace("{dialogue}", &shown.transcript())
             .replace("{situation}", &situation);
-        let prompt = generator.chat_prompt(&[ChatMessage::new("user", &user)])?;
+        let mut prompt = generator.chat_prompt(&[ChatMessage::new("user", &user)])?;
+        prompt.push_str(&sh.question_prefix);
         let out = generator.generate(
             &prompt,
             &GenerateParams {
@@ -552,7 +563,10 @@ impl EpisodeState {
                 sampling: Sampling::Greedy,
             },
         )?;
-        Ok(clean_question(&out.text))
+        Ok(clean_question(&format!(
+            "{}{}",
+            sh.question_prefix, out.text
+        )))
     }
 }
 
