@@ -208,6 +208,19 @@ class Q4Linear:
         return y
 
 
+def fused_q4(g: GraphBuilder, linear: "Q4Linear", x: str, name: str, parts: list[tuple[np.ndarray, tuple]]) -> list[str]:
+    """Linear layers that read the same `x` as one MatMulNBits over their rows stacked along N, then
+    split: each output is the same per-column dot product, and one kernel call (with one block-offset
+    correction) replaces several small ones, whose per-call cost dominates decoding one token."""
+    if len(parts) == 1 or any(raw is None for _, raw in parts):
+        return [linear(x, f"{name}.{i}", w, raw) for i, (w, raw) in enumerate(parts)]
+    weight = np.concatenate([w for w, _ in parts], axis=0)
+    raw = tuple(np.concatenate([r[j] for _, r in parts], axis=0) for j in range(3))
+    y = linear(x, name, weight, raw)
+    sizes = [w.shape[0] for w, _ in parts]
+    return g.op("Split", [y, g.const(sizes)], name=name + "_split", outputs=len(parts), axis=-1)
+
+
 # --- graph -----------------------------------------------------------------------------------------
 
 def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
@@ -299,9 +312,13 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         if raw_q is not None:
             raw_q = tuple(unpermute_rows(a.reshape(a.shape[0], -1), c.heads).reshape(a.shape) for a in raw_q)
             raw_k = tuple(unpermute_rows(a.reshape(a.shape[0], -1), c.kv_heads).reshape(a.shape) for a in raw_k)
-        q = linear(x, p + "q_proj", wq, raw_q)
-        k = linear(x, p + "k_proj", wk, raw_k)
-        v = linear(x, p + "v_proj", weights[n["attn_v"]], raw_of(n["attn_v"]))
+        if quantised:
+            q, k, v = fused_q4(g, linear, x, p + "qkv_proj",
+                               [(wq, raw_q), (wk, raw_k), (weights[n["attn_v"]], raw_of(n["attn_v"]))])
+        else:
+            q = linear(x, p + "q_proj", wq, raw_q)
+            k = linear(x, p + "k_proj", wk, raw_k)
+            v = linear(x, p + "v_proj", weights[n["attn_v"]], raw_of(n["attn_v"]))
         q = g.op("Transpose", [g.op("Reshape", [q, g.const([0, 0, c.heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "q_heads")
         k = g.op("Transpose", [g.op("Reshape", [k, g.const([0, 0, c.kv_heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "k_heads")
         v = g.op("Transpose", [g.op("Reshape", [v, g.const([0, 0, c.kv_heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "v_heads")
@@ -323,8 +340,12 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         hidden = g.op("Add", [hidden, attn], name=p + "attn_residual")
 
         x = rms_norm(hidden, n["ffn_norm"], p + "post_attention_norm")
-        gate = linear(x, p + "gate_proj", weights[n["ffn_gate"]], raw_of(n["ffn_gate"]))
-        up = linear(x, p + "up_proj", weights[n["ffn_up"]], raw_of(n["ffn_up"]))
+        if quantised:
+            gate, up = fused_q4(g, linear, x, p + "gate_up_proj",
+                                [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])), (weights[n["ffn_up"]], raw_of(n["ffn_up"]))])
+        else:
+            gate = linear(x, p + "gate_proj", weights[n["ffn_gate"]], raw_of(n["ffn_gate"]))
+            up = linear(x, p + "up_proj", weights[n["ffn_up"]], raw_of(n["ffn_up"]))
         act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
         down = linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
         hidden = g.op("Add", [hidden, down], name=p + "ffn_residual")
