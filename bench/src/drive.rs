@@ -373,7 +373,7 @@ pub fn host_episode(
                 let frame = bw.world.citynav_view(&pose, VIEW_SIZE, VIEW_SIZE)?;
                 map.mark_view(&pose.view_corners(task.ground_level));
                 let ours = citynav_to_pose(&pose);
-                let lm = map.render_egocentric([pose.x, pose.y], ours.yaw_deg, Some(&bw.world));
+                let lm = aeronav_sim::citynav_landmark_observation(&map, &pose);
                 let (w, h) = (frame.width as usize, frame.height as usize);
                 let (lw, lh) = (lm.width as usize, lm.height as usize);
                 let obs = Observation {

@@ -141,9 +141,7 @@ fn the_citynav_policy_picks_the_synthetic_cases_actions_on_held_out_worlds() {
             };
             let view = w.citynav_view(&state.pose, VIEW_SIZE, VIEW_SIZE).unwrap();
             let ours = citynav_to_pose(&state.pose);
-            let map = state
-                .map
-                .render_egocentric(state.pose.xy(), ours.yaw_deg, Some(w));
+            let map = aeronav_sim::citynav_landmark_observation(&state.map, &state.pose);
             let mut ep = nav.begin(&episode.instruction, ours).unwrap();
             let d = ep
                 .step(&Observation {

@@ -449,8 +449,10 @@ enum aeronav_status aeronav_episode_step(struct aeronav_episode *episode,
  * aeronav_episode_step() with CityNav's extra input: the landmark map the host renders (map in
  * pixels: landmarks, target, surroundings, explored area and current view), any size (it is
  * resized to the policy's input). The default bundle's policy was trained on egocentric maps: the
- * drone at the centre, its heading up, a point at distance d drawn at (d / range)^1/2 of the
- * half-side, range = the map region's diagonal (aeronav_world's LandmarkMap::render_egocentric).
+ * drone at the centre, its heading up, a point at distance d drawn at (d / range)^1/3 of the
+ * half-side, range = the map region's diagonal, in flat colours (aeronav_world's landmap::palette,
+ * no aerial photo), and a magenta (255, 0, 255) disc of radius 6 px (on a 240 px map) at the
+ * centroid of the target seen so far (aeronav_sim::citynav_landmark_observation).
  * The AerialVLA pipeline ignores the map.
  *
  * Ownership: as aeronav_episode_step(); `landmark_map` is only read during the call.

@@ -477,7 +477,7 @@ fn render(
     pose: &CityNavPose,
 ) -> Result<(RgbFrame, RgbFrame), SimError> {
     let view = world.citynav_view(pose, VIEW_SIZE, VIEW_SIZE)?;
-    let lm = map.render_egocentric(pose.xy(), pose.heading_deg(), Some(world));
+    let lm = crate::citynav_landmark_observation(map, pose);
     Ok((lm, view))
 }
 

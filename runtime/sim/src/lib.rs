@@ -108,6 +108,17 @@ pub fn citynav_to_pose(p: &CityNavPose) -> Pose {
     Pose::new(p.x, p.y, p.z, (90.0 - p.yaw.to_degrees()).rem_euclid(360.0))
 }
 
+/// The landmark map as every host hands it to the CityNav pipeline (the built-in world's episodes,
+/// the training datasets, the benchmark): egocentric, in the flat palette with the target's
+/// centre marked. The orthophoto background is left out: under it the policy's held-out turn
+/// accuracy was 0.72–0.86 against 0.87–0.96 on the flat colours (models/training/README.md).
+pub fn citynav_landmark_observation(
+    map: &aeronav_world::LandmarkMap,
+    pose: &CityNavPose,
+) -> aeronav_world::RgbFrame {
+    map.render_egocentric(pose.xy(), pose.heading_deg(), None)
+}
+
 pub fn pose_to_citynav(p: &Pose) -> CityNavPose {
     CityNavPose::new(p.x, p.y, p.z, (90.0 - p.yaw_deg).to_radians())
 }
@@ -226,7 +237,7 @@ pub fn run_episode(
                 let frame = world.citynav_view(&pose, VIEW_SIZE, VIEW_SIZE)?;
                 map.mark_view(&pose.view_corners(task.ground_level));
                 let ours = citynav_to_pose(&pose);
-                let lm = map.render_egocentric([pose.x, pose.y], ours.yaw_deg, Some(world));
+                let lm = citynav_landmark_observation(&map, &pose);
                 let obs = Observation {
                     view: ImageView::packed(
                         frame.width as usize,

@@ -66,6 +66,9 @@ pub struct MapRegion {
 /// central cells of the vision encoder's 7 × 7 grid.
 pub const EGOCENTRIC_EXPONENT: i32 = 3;
 
+/// Radius in pixels of the disc the egocentric map draws at the target once it has been seen.
+pub const EGOCENTRIC_TARGET_RADIUS_PX: f64 = 6.0;
+
 /// Colours of the RGB rendering.
 pub mod palette {
     pub const BACKGROUND: [u8; 3] = [0, 0, 0];
@@ -74,6 +77,8 @@ pub mod palette {
     pub const LANDMARK: [u8; 3] = [220, 32, 32];
     pub const SURROUNDINGS: [u8; 3] = [48, 110, 240];
     pub const TARGET: [u8; 3] = [255, 214, 0];
+    /// The egocentric map's mark at the centre of the target seen so far.
+    pub const TARGET_CENTRE: [u8; 3] = [255, 0, 255];
     pub const AGENT: [u8; 3] = [40, 230, 80];
     pub const ARROW: [u8; 3] = [255, 255, 255];
 }
@@ -340,7 +345,57 @@ impl LandmarkMap {
                 img.put(c, r, self.pixel_rgb(i, at, world));
             }
         }
+        self.draw_target_marker(&mut img, agent, forward);
         img
+    }
+
+    /// A disc of [`EGOCENTRIC_TARGET_RADIUS_PX`] in [`palette::TARGET_CENTRE`] at the centroid of
+    /// the target pixels seen so far, over the egocentric rendering. Near the drone the cube-root
+    /// scale blows a target up into a disc around the centre whose own centre, the way to turn, is
+    /// a few pixels off it; far away a small target covers a pixel or two. Either is too little
+    /// for the vision encoder's 7 × 7 grid to tell on which side of the heading the target lies.
+    fn draw_target_marker(&self, img: &mut RgbFrame, agent: Point, forward: [f64; 2]) {
+        let s = self.config.size_px;
+        let (mut sum, mut n) = ([0.0f64; 2], 0usize);
+        for (i, _) in self.target.iter().enumerate().filter(|(_, &t)| t != 0) {
+            let (r, c) = ((i as u32 / s) as f64, (i as u32 % s) as f64);
+            let p = self.to_world(r, c);
+            sum = [sum[0] + p[0], sum[1] + p[1]];
+            n += 1;
+        }
+        if n == 0 {
+            return;
+        }
+        let centre = [sum[0] / n as f64, sum[1] / n as f64];
+        let w = geom::sub(centre, agent);
+        let right = [forward[1], -forward[0]];
+        let (a, b) = (
+            w[0] * right[0] + w[1] * right[1],
+            w[0] * forward[0] + w[1] * forward[1],
+        );
+        let d = (a * a + b * b).sqrt();
+        let half = s as f64 / 2.0;
+        // The inverse of egocentric_offset: distance d at ρ = (d / range)^(1/e) half-sides.
+        let rho = (d / self.egocentric_range_m()).powf(1.0 / EGOCENTRIC_EXPONENT as f64);
+        let (u, v) = if d > 0.0 {
+            (a / d * rho, b / d * rho)
+        } else {
+            (0.0, 0.0)
+        };
+        let (col, row) = (u * half + half - 0.5, half - v * half - 0.5);
+        let radius = EGOCENTRIC_TARGET_RADIUS_PX;
+        let r0 = radius.ceil() as i64;
+        for dr in -r0..=r0 {
+            for dc in -r0..=r0 {
+                if ((dr * dr + dc * dc) as f64) > radius * radius {
+                    continue;
+                }
+                let (rr, cc) = (row.round() as i64 + dr, col.round() as i64 + dc);
+                if rr >= 0 && cc >= 0 && rr < s as i64 && cc < s as i64 {
+                    img.put(cc as u32, rr as u32, palette::TARGET_CENTRE);
+                }
+            }
+        }
     }
 
     /// RGB rendering: explored area, current view, landmarks, surroundings,

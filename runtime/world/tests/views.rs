@@ -152,12 +152,13 @@ fn map_with_target_at(p: [f64; 2]) -> LandmarkMap {
     LandmarkMap::new(config, region, &[], Some(&sq), &[])
 }
 
-/// The mean (col, row) of the target's pixels in an RGB rendering.
+/// The mean (col, row) of the target's pixels in an RGB rendering (the egocentric map's mark at
+/// its centre included: it covers a far target whole).
 fn target_centroid(rgb: &aeronav_world::RgbFrame) -> (f64, f64) {
     let (mut sc, mut sr, mut n) = (0.0, 0.0, 0.0);
     for r in 0..rgb.height {
         for c in 0..rgb.width {
-            if rgb.get(c, r) == palette::TARGET {
+            if [palette::TARGET, palette::TARGET_CENTRE].contains(&rgb.get(c, r)) {
                 (sc, sr, n) = (sc + c as f64, sr + r as f64, n + 1.0);
             }
         }
@@ -210,4 +211,66 @@ fn egocentric_landmark_map_puts_the_heading_up_and_the_drone_at_the_centre() {
         "south-east corner seen from the north-west: ({c}, {r})"
     );
     assert_eq!(rgb.get(0, 0), palette::BACKGROUND);
+}
+
+/// The mean (col, row) of the pixels of `colour`, or None when there are none.
+fn centroid_of(rgb: &aeronav_world::RgbFrame, colour: [u8; 3]) -> Option<(f64, f64)> {
+    let (mut sc, mut sr, mut n) = (0.0, 0.0, 0.0);
+    for r in 0..rgb.height {
+        for c in 0..rgb.width {
+            if rgb.get(c, r) == colour {
+                (sc, sr, n) = (sc + c as f64, sr + r as f64, n + 1.0);
+            }
+        }
+    }
+    (n > 0.0).then(|| (sc / n, sr / n))
+}
+
+#[test]
+fn egocentric_landmark_map_marks_the_centre_of_the_target_seen() {
+    let drone = [200.0, 200.0];
+    let half = 120.0;
+    let map = map_with_target_at([300.0, 200.0]);
+    let e = f64::from(aeronav_world::landmap::EGOCENTRIC_EXPONENT);
+    let at = half + half * (100.0 / map.egocentric_range_m()).powf(1.0 / e);
+    // Heading north: the target 100 m east is marked right of the centre, on its row.
+    let (c, r) = centroid_of(
+        &map.render_egocentric(drone, 0.0, None),
+        palette::TARGET_CENTRE,
+    )
+    .expect("marker drawn");
+    assert!(
+        (c - at).abs() < 2.0 && (r - half).abs() < 2.0,
+        "north: ({c}, {r}), expected ({at:.1}, {half})"
+    );
+    // Heading west: behind the drone, below the centre.
+    let (c, r) = centroid_of(
+        &map.render_egocentric(drone, 270.0, None),
+        palette::TARGET_CENTRE,
+    )
+    .expect("marker drawn");
+    assert!(
+        (r - at).abs() < 2.0 && (c - half).abs() < 2.0,
+        "west: ({c}, {r})"
+    );
+    // A target not seen yet is not marked.
+    let hidden = LandmarkMap::new(
+        LandmarkMapConfig::default(),
+        map.region,
+        &[],
+        Some(&[
+            [288.0, 188.0],
+            [312.0, 188.0],
+            [312.0, 212.0],
+            [288.0, 212.0],
+        ]),
+        &[],
+    );
+    assert_eq!(
+        centroid_of(
+            &hidden.render_egocentric(drone, 0.0, None),
+            palette::TARGET_CENTRE
+        ),
+        None
+    );
 }

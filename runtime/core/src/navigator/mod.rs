@@ -106,7 +106,7 @@ pub struct Observation<'a> {
     /// CityNav's landmark map (map-in-pixel) rendered by the host; required by that pipeline.
     /// The trained policy reads it egocentric, as `aeronav_world`'s
     /// `LandmarkMap::render_egocentric` draws it: the drone at the centre, its heading up, the
-    /// distance from the centre on a square-root scale.
+    /// distance from the centre on a cube-root scale, a disc at the centre of the target seen.
     pub landmark_map: Option<ImageView<'a>>,
 }
 
