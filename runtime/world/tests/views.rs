@@ -233,26 +233,19 @@ fn egocentric_landmark_map_marks_the_centre_of_the_target_seen() {
     let map = map_with_target_at([300.0, 200.0]);
     let e = f64::from(aeronav_world::landmap::EGOCENTRIC_EXPONENT);
     let at = half + half * (100.0 / map.egocentric_range_m()).powf(1.0 / e);
-    // Heading north: the target 100 m east is marked right of the centre, on its row.
-    let (c, r) = centroid_of(
-        &map.render_egocentric(drone, 0.0, None),
-        palette::TARGET_CENTRE,
-    )
-    .expect("marker drawn");
-    assert!(
-        (c - at).abs() < 2.0 && (r - half).abs() < 2.0,
-        "north: ({c}, {r}), expected ({at:.1}, {half})"
-    );
-    // Heading west: behind the drone, below the centre.
-    let (c, r) = centroid_of(
-        &map.render_egocentric(drone, 270.0, None),
-        palette::TARGET_CENTRE,
-    )
-    .expect("marker drawn");
-    assert!(
-        (r - at).abs() < 2.0 && (c - half).abs() < 2.0,
-        "west: ({c}, {r})"
-    );
+    // Heading north, the target 100 m east is marked right of the centre on its row; heading
+    // west, behind the drone, below the centre.
+    for (heading, want) in [(0.0, (at, half)), (270.0, (half, at))] {
+        let (c, r) = centroid_of(
+            &map.render_egocentric(drone, heading, None),
+            palette::TARGET_CENTRE,
+        )
+        .expect("marker drawn");
+        assert!(
+            (c - want.0).abs() < 2.0 && (r - want.1).abs() < 2.0,
+            "heading {heading}: ({c}, {r}), expected {want:?}"
+        );
+    }
     // A target not seen yet is not marked.
     let hidden = LandmarkMap::new(
         LandmarkMapConfig::default(),

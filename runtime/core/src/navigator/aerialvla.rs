@@ -92,18 +92,11 @@ impl Shared {
         } else {
             None
         };
-        let question_prompt = bundle
-            .bundle
-            .manifest
-            .generation
-            .as_ref()
+        let generation = bundle.bundle.manifest.generation.as_ref();
+        let question_prompt = generation
             .and_then(|g| g.question_prompt.clone())
             .unwrap_or_else(|| DEFAULT_QUESTION_PROMPT.to_string());
-        let question_prefix = bundle
-            .bundle
-            .manifest
-            .generation
-            .as_ref()
+        let question_prefix = generation
             .and_then(|g| g.question_prefix.clone())
             .unwrap_or_default();
         let model_dim = super::model_dim(bundle)?;
