@@ -56,8 +56,8 @@ QUESTION_PROMPT = (
 )
 # The drone's reply starts with these words and the decoder continues them. Without a start,
 # SmolLM2-135M mostly echoed the transcript or the instruction (the commander then had nothing to
-# answer); started, it writes the rest of a question about the way, e.g. "Which way should I fly,
-# and how far is it?" or "Which way is the next destination?".
+# answer); started, it writes the rest of a question about the way, e.g. "Where is the next
+# destination?". "Where is" beat "Which way" and no start on val-unseen (models/BUILDER.md).
 QUESTION_PREFIX = "Where is"
 
 

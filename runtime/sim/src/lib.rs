@@ -111,7 +111,7 @@ pub fn citynav_to_pose(p: &CityNavPose) -> Pose {
 /// The landmark map as every host hands it to the CityNav pipeline (the built-in world's episodes,
 /// the training datasets, the benchmark): egocentric, in the flat palette with the target's
 /// centre marked. The orthophoto background is left out: under it the policy's held-out turn
-/// accuracy was 0.72–0.86 against 0.87–0.96 on the flat colours (models/training/README.md).
+/// accuracy was 0.76–0.86 against 0.85–0.96 on the flat colours (models/training/README.md).
 pub fn citynav_landmark_observation(
     map: &aeronav_world::LandmarkMap,
     pose: &CityNavPose,
