@@ -383,19 +383,12 @@ impl LandmarkMap {
             (0.0, 0.0)
         };
         let (col, row) = (u * half + half - 0.5, half - v * half - 0.5);
-        let radius = EGOCENTRIC_TARGET_RADIUS_PX;
-        let r0 = radius.ceil() as i64;
-        for dr in -r0..=r0 {
-            for dc in -r0..=r0 {
-                if ((dr * dr + dc * dc) as f64) > radius * radius {
-                    continue;
-                }
-                let (rr, cc) = (row.round() as i64 + dr, col.round() as i64 + dc);
-                if rr >= 0 && cc >= 0 && rr < s as i64 && cc < s as i64 {
-                    img.put(cc as u32, rr as u32, palette::TARGET_CENTRE);
-                }
-            }
-        }
+        fill_disc(
+            img,
+            (row.round() as i64, col.round() as i64),
+            EGOCENTRIC_TARGET_RADIUS_PX,
+            palette::TARGET_CENTRE,
+        );
     }
 
     /// RGB rendering: explored area, current view, landmarks, surroundings,
@@ -427,18 +420,24 @@ impl LandmarkMap {
             let end = [tip[0] + a.sin() * wing, tip[1] - a.cos() * wing];
             crate::world::draw_line_px(&mut img, tip, end, palette::ARROW);
         }
-        let r0 = radius.ceil() as i64;
-        for dr in -r0..=r0 {
-            for dc in -r0..=r0 {
-                if ((dr * dr + dc * dc) as f64) <= radius * radius {
-                    let (rr, cc) = (ar + dr, ac + dc);
-                    if rr >= 0 && cc >= 0 && (rr as u32) < s && (cc as u32) < s {
-                        img.put(cc as u32, rr as u32, palette::AGENT);
-                    }
-                }
+        fill_disc(&mut img, (ar, ac), radius, palette::AGENT);
+        img
+    }
+}
+
+/// Paints the pixels within `radius` of (`row`, `col`) that lie inside the image.
+fn fill_disc(img: &mut RgbFrame, (row, col): (i64, i64), radius: f64, colour: [u8; 3]) {
+    let r0 = radius.ceil() as i64;
+    for dr in -r0..=r0 {
+        for dc in -r0..=r0 {
+            if ((dr * dr + dc * dc) as f64) > radius * radius {
+                continue;
+            }
+            let (rr, cc) = (row + dr, col + dc);
+            if rr >= 0 && cc >= 0 && (rr as u32) < img.height && (cc as u32) < img.width {
+                img.put(cc as u32, rr as u32, colour);
             }
         }
-        img
     }
 }
 
