@@ -580,14 +580,13 @@ class Timer:
 
 
 class AerialVla:
-    STAGES = ("vision", "hstf", "map_vision", "glue_map", "sta", "sta_graph", "text", "policy", "heads", "pnaq")
+    STAGES = ("hstf", "vision", "map_vision", "glue_map", "sta", "sta_graph", "text", "policy", "heads", "pnaq")
 
     def __init__(self, bundle, meta):
         self.bundle = bundle
         self.view_encoder = VisionEncoder(bundle, "vision")
-        self.map_encoder = (
-            VisionEncoder(bundle, "map_vision") if bundle.has("map_vision") else self.view_encoder
-        )
+        # Without a map_vision graph the view and the map images go through one batch.
+        self.map_encoder = VisionEncoder(bundle, "map_vision") if bundle.has("map_vision") else None
         self.text = TextEncoder(bundle)
         self.sta_graph, _ = bundle.session("sta")
         self.policy, _ = bundle.session("policy")
@@ -605,12 +604,17 @@ class AerialVla:
 
     def step(self, view, _landmark_map, pose, _step):
         tm = Timer()
-        view_tokens = self.view_encoder.encode([view])
-        tm.lap("vision")
         tiles, (rows, cols), global_view, gfw = self.hstf.step(view, pose)
         tm.lap("hstf")
-        encoded = self.map_encoder.encode([global_view, *tiles])
-        tm.lap("map_vision")
+        if self.map_encoder is None:
+            encoded = self.view_encoder.encode([view, global_view, *tiles])
+            view_tokens, encoded = encoded[:1], encoded[1:]
+            tm.lap("vision")
+        else:
+            encoded = self.map_encoder.encode([global_view, *tiles])
+            tm.lap("map_vision")
+            view_tokens = self.view_encoder.encode([view])
+            tm.lap("vision")
         n_img, n_tok, d = encoded.shape
         c = math.isqrt(n_tok)
         skip = n_tok - c * c
@@ -754,8 +758,8 @@ class CityNav:
                     "stop_probability": None, "ran_model": False}, []
         if self.queue:
             return self.decision(self.queue.popleft(), pose, False), []
-        map_tokens = self.encoder.encode([landmark_map])
-        view_tokens = self.encoder.encode([view])
+        encoded = self.encoder.encode([landmark_map, view])
+        map_tokens, view_tokens = encoded[:1], encoded[1:]
         tm.lap("vision")
         d = map_tokens.shape[-1]
         current = np.concatenate([map_tokens[0].mean(axis=0), view_tokens[0].mean(axis=0)])

@@ -10,7 +10,7 @@ use crate::bundle::{LoadedBundle, LoadedGraph};
 use crate::error::{Error, Result};
 use crate::image::{preprocess_to, ImageView};
 use crate::manifest::ImagePreprocess;
-use crate::tensor::Tensor;
+use crate::tensor::{Tensor, TensorData};
 
 /// Encodes images with a vision-role graph and, when given, the projector.
 pub struct VisionEncoder {
@@ -73,6 +73,26 @@ impl VisionEncoder {
             Some(p) => take(p.run(&[("features", &tokens)])?, "embeddings"),
         }
     }
+}
+
+/// Splits the first image's tokens `[1, tokens, d]` off an [`VisionEncoder::encode_batch`]
+/// result `[n, tokens, d]`, which keeps the other `n − 1`.
+pub fn take_first_image(batch: &mut Tensor) -> Result<Tensor> {
+    let shape = batch.shape.clone();
+    let wrong = || Error::Ort {
+        context: "reading the vision graph's `tokens`".into(),
+        message: format!("expected f32 [n ≥ 2, tokens, d], found {shape:?}"),
+    };
+    let (&[n, tokens, d], TensorData::F32(data)) = (&shape[..], &mut batch.data) else {
+        return Err(wrong());
+    };
+    if n < 2 {
+        return Err(wrong());
+    }
+    let rest = data.split_off(tokens * d);
+    let first = std::mem::replace(data, rest);
+    batch.shape[0] = n - 1;
+    Ok(Tensor::f32([1, tokens, d], first))
 }
 
 fn take(mut outputs: std::collections::BTreeMap<String, Tensor>, name: &str) -> Result<Tensor> {

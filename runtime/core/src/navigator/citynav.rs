@@ -14,7 +14,7 @@ use serde_json::json;
 use super::plugins::{plugin_err, NavigatorPlugins};
 use super::{Action, Decision, Navigator, Observation, Pose, Timings};
 use crate::bundle::{LoadedBundle, LoadedGraph};
-use crate::encoders::{TextEncoder, TextStates, VisionEncoder};
+use crate::encoders::{take_first_image, TextEncoder, TextStates, VisionEncoder};
 use crate::error::{Error, Result};
 use crate::tensor::Tensor;
 use std::sync::Arc;
@@ -133,8 +133,8 @@ fn read_vocabulary(ag: &mut PluginInstance) -> Result<Vocabulary> {
 }
 
 pub(crate) struct EpisodeState {
-    view_encoder: VisionEncoder,
-    map_encoder: VisionEncoder,
+    /// The landmark map and the view, encoded as one batch.
+    encoder: VisionEncoder,
     grouping: PluginInstance,
     instruction: TextStates,
     /// Per past decision in the plugin's history: mean landmark-map token, mean view token.
@@ -154,8 +154,7 @@ impl EpisodeState {
             .reset()
             .map_err(|e| plugin_err("action_grouping", e))?;
         Ok(EpisodeState {
-            view_encoder: VisionEncoder::new(&nav.bundle, "vision", true)?,
-            map_encoder: VisionEncoder::new(&nav.bundle, "vision", true)?,
+            encoder: VisionEncoder::new(&nav.bundle, "vision", true)?,
             grouping,
             instruction: sh.text.encode(&format!("[INS] {}", instruction.trim()))?,
             history_features: Vec::new(),
@@ -195,8 +194,8 @@ impl EpisodeState {
         })?;
         let d = sh.model_dim;
         let t = Instant::now();
-        let map_tokens = self.map_encoder.encode(&landmark)?;
-        let view_tokens = self.view_encoder.encode(&obs.view)?;
+        let mut view_tokens = self.encoder.encode_batch(&[landmark, obs.view])?;
+        let map_tokens = take_first_image(&mut view_tokens)?;
         timings.add("vision", t);
 
         let t = Instant::now();
