@@ -262,3 +262,48 @@ fn invalid_configuration_names_the_field() {
         assert!(err.contains(expected), "{cfg}: {err}");
     }
 }
+
+/// Rendering split across threads writes exactly what one thread writes, at the default bundle's
+/// sizes (224 px tiles, up to 4 of them) and with a thread count that does not divide the rows.
+#[test]
+fn threaded_rendering_equals_one_thread() {
+    let mut view = Vec::with_capacity(200 * 150 * 3);
+    for i in 0..200 * 150 * 3 {
+        view.push((i * 7 % 251) as u8);
+    }
+    let outputs = |threads: usize| {
+        let mut p = Hstf::create(&json!({
+            "meters_per_pixel": 1.0,
+            "max_extent_m": 1024,
+            "tile_size": 224,
+            "max_tiles": 4,
+            "render_threads": threads
+        }))
+        .unwrap();
+        let mut out = Outputs::new();
+        let mut seen = Vec::new();
+        for (k, pose) in [
+            [0.0, 0.0, 300.0, 10.0],
+            [250.0, 40.0, 300.0, 80.0],
+            [260.0, -280.0, 320.0, 170.0],
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            step(&mut p, &view, 200, 150, pose, &mut out);
+            let tiles = out.get::<u8>("tiles").unwrap();
+            let global = out.get::<u8>("global_view").unwrap();
+            assert!(
+                global.1.iter().any(|&b| b != 0),
+                "step {k}: the global view shows the map"
+            );
+            seen.push((tiles.0.dims().to_vec(), tiles.1.to_vec(), global.1.to_vec()));
+        }
+        seen
+    };
+    let one = outputs(1);
+    assert_eq!(one[2].0[0], 4, "the last map needs the 2 × 2 mosaic");
+    for threads in [2, 3] {
+        assert!(outputs(threads) == one, "{threads} threads differ from 1");
+    }
+}
