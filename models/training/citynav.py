@@ -27,6 +27,13 @@ windows (weight 1).
 Mix: `--synthetic-share` of every batch is synthetic (paper: 30%), and `--stop-share` of the
 synthetic draws are STOP (C6) samples (default 0.3, the dataset's own share).
 
+Ensemble: `--ensemble K` (default 3) trains K members with seeds SEED … SEED + K − 1 on the same
+data; the exported graph runs them on the shared normalised inputs and outputs their mean
+log-probabilities as the logits.
+
+Evaluation: `--eval` (val-unseen synthetic cases) is what variants are compared on; `--test`
+(test-unseen synthetic cases) is only reported.
+
 Usage (from models/):
   python -m training.citynav all --work WORK_DIR --out trained     # datasets + training
   python -m training.citynav --data DIR --eval DIR --out trained/citynav_policy.onnx
@@ -232,6 +239,18 @@ def forward(p: dict, x: dict, xp):
     return z @ p["out_w"] + p["out_b"]
 
 
+def ensemble_forward(members: list[dict], x: dict, xp):
+    """One member's logits, or the mean log-probabilities of several (what the export computes)."""
+    if len(members) == 1:
+        return forward(members[0], x, xp)
+    total = 0.0
+    for p in members:
+        z = forward(p, x, xp)
+        z = z - z.max(axis=1, keepdims=True)
+        total = total + (z - xp.log(xp.exp(z).sum(axis=1, keepdims=True)))
+    return total / len(members)
+
+
 def normaliser(f: dict) -> dict:
     """Per-channel mean / std of each input group (baked into the exported graph)."""
     def ms(a):
@@ -346,8 +365,9 @@ def train(f: dict, args) -> tuple[dict, dict, list]:
 # --------------------------------------------------------------------------------------- export
 
 
-def export(params: dict, norm: dict, d: int, dt: int, cells: int, c: int):
-    """The trained policy as an ONNX graph with the `citynav_policy` contract."""
+def export(members: list[dict], norm: dict, d: int, dt: int, cells: int, c: int):
+    """The trained policy as an ONNX graph with the `citynav_policy` contract. Several members
+    share the normalised inputs and their mean log-probabilities are the logits."""
     from builder.onnx_graph import GraphBuilder
 
     g = GraphBuilder("citynav_policy")
@@ -377,12 +397,8 @@ def export(params: dict, norm: dict, d: int, dt: int, cells: int, c: int):
         return g.op("Div", [s, g.op("Max", [cnt, g.const(1e-6, np.float32)])]), cnt
 
     relu = lambda x: g.op("Relu", [x])  # noqa: E731
-    # Map grid: per-cell features, flattened in cell order.
-    cells_x = relu(affine(normalise(mp, "grid"), params["cell_w"], params["cell_b"], "cell"))
-    flat = g.op("Reshape", [cells_x, g.const([0, cells * c])])
-    # View: mean token.
-    v = relu(affine(normalise(g.op("ReduceMean", [view], axes=[1], keepdims=0), "view"),
-                    params["view_w"], params["view_b"], "view"))
+    grid_n = normalise(mp, "grid")
+    view_n = normalise(g.op("ReduceMean", [view], axes=[1], keepdims=0), "view")
     # History: entries alternate [map mean, view mean] per past decision.
     big = np.iinfo(np.int64).max
     even = lambda t: g.op("Slice", [t, g.const([0]), g.const([big]), g.const([1]), g.const([2])])  # noqa: E731
@@ -391,20 +407,32 @@ def export(params: dict, norm: dict, d: int, dt: int, cells: int, c: int):
     hv, _ = masked_mean(odd(hist), odd(hmask))
     any_h = g.op("Min", [cnt, g.const(1.0, np.float32)])                 # [B, 1]
     hcat = g.op("Concat", [normalise(hm, "hist_map"), normalise(hv, "hist_view")], axis=1)
-    h = g.op("Mul", [relu(affine(hcat, params["hist_w"], params["hist_b"], "hist")), any_h])
-    # Instruction: masked mean state.
     im, _ = masked_mean(ins, imask)
-    i = relu(affine(normalise(im, "instr"), params["ins_w"], params["ins_b"], "ins"))
-    # Previous actions: the last one's embedding and the mean embedding.
-    emb = g.weight("act_emb", params["act_emb"])
+    instr_n = normalise(im, "instr")
     # (GraphBuilder stores constants at least 1-d, so the last id comes out as [B, 1].)
     last = g.op("Gather", [prev, g.const([-1])], axis=1)                 # [B, 1]
-    a_last = g.op("ReduceMean", [g.op("Gather", [emb, last], axis=0)], axes=[1], keepdims=0)
-    a_mean = g.op("ReduceMean", [g.op("Gather", [emb, prev], axis=0)], axes=[1], keepdims=0)
-    z = g.op("Concat", [flat, v, h, i, a_last, a_mean], axis=1)
-    z = relu(affine(z, params["fc1_w"], params["fc1_b"], "fc1"))
-    z = relu(affine(z, params["fc2_w"], params["fc2_b"], "fc2"))
-    logits = affine(z, params["out_w"], params["out_b"], "out")
+
+    def member(params: dict, prefix: str) -> str:
+        # Map grid: per-cell features, flattened in cell order.
+        cells_x = relu(affine(grid_n, params["cell_w"], params["cell_b"], f"{prefix}cell"))
+        flat = g.op("Reshape", [cells_x, g.const([0, cells * c])])
+        v = relu(affine(view_n, params["view_w"], params["view_b"], f"{prefix}view"))
+        h = g.op("Mul", [relu(affine(hcat, params["hist_w"], params["hist_b"], f"{prefix}hist")), any_h])
+        i = relu(affine(instr_n, params["ins_w"], params["ins_b"], f"{prefix}ins"))
+        # Previous actions: the last one's embedding and the mean embedding.
+        emb = g.weight(f"{prefix}act_emb", params["act_emb"])
+        a_last = g.op("ReduceMean", [g.op("Gather", [emb, last], axis=0)], axes=[1], keepdims=0)
+        a_mean = g.op("ReduceMean", [g.op("Gather", [emb, prev], axis=0)], axes=[1], keepdims=0)
+        z = g.op("Concat", [flat, v, h, i, a_last, a_mean], axis=1)
+        z = relu(affine(z, params["fc1_w"], params["fc1_b"], f"{prefix}fc1"))
+        z = relu(affine(z, params["fc2_w"], params["fc2_b"], f"{prefix}fc2"))
+        return affine(z, params["out_w"], params["out_b"], f"{prefix}out")
+
+    if len(members) == 1:
+        logits = member(members[0], "")
+    else:
+        logp = [g.op("LogSoftmax", [member(p, f"m{k}.")], axis=1) for k, p in enumerate(members)]
+        logits = g.op("Mul", [g.op("Sum", logp), g.const(1.0 / len(members), np.float32)])
     g.output(logits, "action_logits", "float32", ["batch", len(TOKENS)])
     return g.model(doc="aeronav CityNav policy, trained by models/training/citynav.py")
 
@@ -480,11 +508,11 @@ def action_accuracy(onnx_path: Path, f: dict, history_size: int) -> dict:
     return out
 
 
-def teacher_accuracy(params, norm, f) -> float:
+def teacher_accuracy(members, norm, f) -> float:
     t = np.where(f["case"] == 0)[0]
     if not len(t):
         return float("nan")
-    logits = forward(params, batch_inputs(f, norm, t), np)
+    logits = ensemble_forward(members, batch_inputs(f, norm, t), np)
     return float(np.mean(np.argmax(logits, axis=1) == f["label"][t]))
 
 
@@ -510,7 +538,12 @@ def main(argv=None) -> int:
     ap.add_argument("--cell-channels", type=int, default=16)
     ap.add_argument("--hidden", type=int, default=256)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--ensemble", type=int, default=3,
+                    help="train this many members (seeds SEED, SEED + 1, …) and export their mean log-probabilities")
+    ap.add_argument("--test", type=Path, help="synthetic test dataset (reported, never used to choose anything)")
     args = ap.parse_args(argv)
+    if args.ensemble < 1:
+        ap.error(f"--ensemble: expected at least 1 member, found {args.ensemble}")
     for name in ("synthetic_share", "stop_share"):
         if not 0.0 <= getattr(args, name) <= 1.0:
             ap.error(f"--{name.replace('_', '-')}: expected a fraction in [0, 1], found {getattr(args, name)}")
@@ -523,9 +556,14 @@ def main(argv=None) -> int:
     sess, linear = projector_session(proj)
     print(f"projector: {proj} ({'linear' if linear else 'NOT linear'})", file=sys.stderr)
     f = merged([features(load_dataset(p), sess, args.history_size, args.history_mode) for p in args.data])
-    params, norm, log = train(f, args)
+    members, log = [], []
+    for k in range(args.ensemble):
+        params, norm, member_log = train(f, argparse.Namespace(**{**vars(args), "seed": args.seed + k}))
+        members.append(params)
+        log.append(member_log)
+    log = log[0] if args.ensemble == 1 else log
     n, cells, d = f["grid"].shape
-    model = export(params, norm, d, f["instr"].shape[1], cells, args.cell_channels)
+    model = export(members, norm, d, f["instr"].shape[1], cells, args.cell_channels)
     import onnx
 
     onnx.checker.check_model(model)
@@ -543,7 +581,7 @@ def main(argv=None) -> int:
     worst = 0.0
     for r in rng.choice(n, min(32, n), replace=False):
         onnx_logits = check.run(None, ri(int(r)))[0][0]
-        np_logits = forward(params, batch_inputs(f, norm, np.asarray([r])), np)[0]
+        np_logits = ensemble_forward(members, batch_inputs(f, norm, np.asarray([r])), np)[0]
         worst = max(worst, float(np.max(np.abs(onnx_logits - np_logits))))
     print(f"export check: max |onnx − numpy| logit difference {worst:.2e}", file=sys.stderr)
     if worst > 1e-3:
@@ -552,13 +590,16 @@ def main(argv=None) -> int:
     report = {
         "args": {k: str(v) for k, v in vars(args).items()},
         "projector": str(proj), "projector_linear": linear,
-        "samples": int(n), "train_teacher_token_accuracy": round(teacher_accuracy(params, norm, f), 4),
+        "samples": int(n), "train_teacher_token_accuracy": round(teacher_accuracy(members, norm, f), 4),
         "train_synthetic": action_accuracy(args.out, f, args.history_size),
         "log": log, "onnx_mb": round(size_mb, 3), "export_max_logit_diff": worst,
     }
     if args.eval:
         fe = features(load_dataset(args.eval), sess, args.history_size, args.history_mode)
         report["eval_synthetic"] = action_accuracy(args.out, fe, args.history_size)
+    if args.test:
+        ft = features(load_dataset(args.test), sess, args.history_size, args.history_mode)
+        report["test_synthetic"] = action_accuracy(args.out, ft, args.history_size)
     report["seconds"] = round(time.time() - t0, 1)
     text = json.dumps(report, indent=2)
     print(text)
@@ -568,7 +609,8 @@ def main(argv=None) -> int:
 
 
 def run_all(argv) -> int:
-    """`all`: write the training and evaluation datasets with the aeronav binary, then train."""
+    """`all`: write the training, evaluation (val-unseen) and test (test-unseen) datasets with the
+    aeronav binary, then train."""
     import subprocess
 
     root = MODELS_DIR.parent
@@ -581,7 +623,8 @@ def run_all(argv) -> int:
     ap.add_argument("--episodes", type=int, default=700)
     ap.add_argument("--episodes-per-world", type=int, default=5)
     ap.add_argument("--synthetic", type=int, default=24000)
-    ap.add_argument("--eval-synthetic", type=int, default=1200)
+    ap.add_argument("--eval-synthetic", type=int, default=2400)
+    ap.add_argument("--test-synthetic", type=int, default=3000)
     ap.add_argument("--stop-share", type=float, default=0.3)
     a, rest = ap.parse_known_args(argv)
     a.work.mkdir(parents=True, exist_ok=True)
@@ -590,6 +633,8 @@ def run_all(argv) -> int:
                   "--episodes-per-world", str(a.episodes_per_world), "--synthetic", str(a.synthetic), "--seed", "0"],
         "eval": ["--split", "val-unseen", "--teacher-episodes", "0", "--episodes", "100",
                  "--synthetic", str(a.eval_synthetic), "--seed", "1"],
+        "test": ["--split", "test-unseen", "--teacher-episodes", "0", "--episodes", "100",
+                 "--synthetic", str(a.test_synthetic), "--seed", "2"],
     }
     for name, extra in sets.items():
         if (a.work / name / "index.json").is_file():
@@ -598,7 +643,8 @@ def run_all(argv) -> int:
                "--stop-share", str(a.stop_share), *extra]
         print("+", " ".join(cmd), file=sys.stderr)
         subprocess.run(cmd, check=True)
-    return main(["--data", str(a.work / "train"), "--eval", str(a.work / "eval"), "--bundle", str(a.bundle),
+    return main(["--data", str(a.work / "train"), "--eval", str(a.work / "eval"), "--test", str(a.work / "test"),
+                 "--bundle", str(a.bundle),
                  "--stop-share", str(a.stop_share), "--out", str(a.out / "citynav_policy.onnx"),
                  "--report", str(a.out / "citynav_training.json"), *rest])
 
