@@ -580,13 +580,14 @@ class Timer:
 
 
 class AerialVla:
-    STAGES = ("hstf", "vision", "map_vision", "glue_map", "sta", "sta_graph", "text", "policy", "heads", "pnaq")
+    STAGES = ("vision", "hstf", "map_vision", "glue_map", "sta", "sta_graph", "text", "policy", "heads", "pnaq")
 
     def __init__(self, bundle, meta):
         self.bundle = bundle
         self.view_encoder = VisionEncoder(bundle, "vision")
-        # Without a map_vision graph the view and the map images go through one batch.
-        self.map_encoder = VisionEncoder(bundle, "map_vision") if bundle.has("map_vision") else None
+        self.map_encoder = (
+            VisionEncoder(bundle, "map_vision") if bundle.has("map_vision") else self.view_encoder
+        )
         self.text = TextEncoder(bundle)
         self.sta_graph, _ = bundle.session("sta")
         self.policy, _ = bundle.session("policy")
@@ -604,17 +605,12 @@ class AerialVla:
 
     def step(self, view, _landmark_map, pose, _step):
         tm = Timer()
+        view_tokens = self.view_encoder.encode([view])
+        tm.lap("vision")
         tiles, (rows, cols), global_view, gfw = self.hstf.step(view, pose)
         tm.lap("hstf")
-        if self.map_encoder is None:
-            encoded = self.view_encoder.encode([view, global_view, *tiles])
-            view_tokens, encoded = encoded[:1], encoded[1:]
-            tm.lap("vision")
-        else:
-            encoded = self.map_encoder.encode([global_view, *tiles])
-            tm.lap("map_vision")
-            view_tokens = self.view_encoder.encode([view])
-            tm.lap("vision")
+        encoded = self.map_encoder.encode([global_view, *tiles])
+        tm.lap("map_vision")
         n_img, n_tok, d = encoded.shape
         c = math.isqrt(n_tok)
         skip = n_tok - c * c

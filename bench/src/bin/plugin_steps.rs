@@ -84,10 +84,6 @@ fn bench_hstf(sp: &PluginSearchPath, reps: usize, rows: &mut Vec<Row>) {
             json!({"max_tiles": 4, "emit_region": false}),
         ),
         (
-            "adaptive grid ≤4 tiles, rendered on 1 thread",
-            json!({"max_tiles": 4, "emit_region": false, "render_threads": 1}),
-        ),
-        (
             "adaptive grid ≤4 tiles, R_t copied out",
             json!({"max_tiles": 4, "emit_region": true}),
         ),

@@ -28,10 +28,6 @@ use raster::{Filter, RgbImage};
 /// Largest canvas side in pixels (4 bytes per pixel: 256 MiB at this size).
 pub const MAX_CANVAS_PX: usize = 8192;
 
-/// Below this many output pixels per step the renders stay on the calling thread: a thread's
-/// start costs more than it would save.
-const PARALLEL_MIN_PIXELS: usize = 64 * 1024;
-
 /// What the third pose component means.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum PoseSize {
@@ -64,8 +60,6 @@ pub struct HstfConfig {
     pub global_view: GlobalView,
     pub resize_filter: Filter,
     pub emit_region: bool,
-    /// Threads that render the tiles and the global view (the calling thread is one of them).
-    pub render_threads: usize,
 }
 
 fn filter_from(name: &str) -> Filter {
@@ -148,7 +142,6 @@ impl HstfConfig {
         let resize_filter =
             filter_from(c.choice("resize_filter", &["nearest", "bilinear"], "bilinear")?);
         let emit_region = c.bool("emit_region", true)?;
-        let render_threads = c.usize_in("render_threads", 2, 1, 16)?;
         c.finish()?;
         Ok(HstfConfig {
             map: MapConfig {
@@ -164,56 +157,14 @@ impl HstfConfig {
             global_view,
             resize_filter,
             emit_region,
-            render_threads,
         })
     }
-}
-
-/// Rows `[row0, row0 + rows)` × columns `[col0, col0 + cols)` of one image that `fit` maps R_t
-/// into, and where they go.
-struct Band<'o> {
-    fit: Fit,
-    row0: usize,
-    col0: usize,
-    rows: usize,
-    cols: usize,
-    out: &'o mut [u8],
-}
-
-/// Cuts each `(fit, row0, col0, side, out)` window into `parts` bands of rows, band k of every
-/// window in list k, so that the lists hold equal work.
-fn split_into_bands<'o>(
-    windows: Vec<(Fit, usize, usize, usize, &'o mut [u8])>,
-    parts: usize,
-) -> Vec<Vec<Band<'o>>> {
-    let mut lists: Vec<Vec<Band<'o>>> = (0..parts).map(|_| Vec::new()).collect();
-    for (fit, row0, col0, side, out) in windows {
-        let mut rest = out;
-        let mut done = 0;
-        for (k, list) in lists.iter_mut().enumerate() {
-            let end = side * (k + 1) / parts;
-            let (band, tail) = std::mem::take(&mut rest).split_at_mut(3 * side * (end - done));
-            rest = tail;
-            list.push(Band {
-                fit,
-                row0: row0 + done,
-                col0,
-                rows: end - done,
-                cols: side,
-                out: band,
-            });
-            done = end;
-        }
-    }
-    lists
 }
 
 /// The hstf plugin: one global map per episode.
 pub struct Hstf {
     cfg: HstfConfig,
     map: GlobalMap,
-    /// The global view is rendered here while the tiles are rendered into the output.
-    global_scratch: Vec<u8>,
 }
 
 impl Hstf {
@@ -221,7 +172,6 @@ impl Hstf {
         Hstf {
             map: GlobalMap::new(cfg.map.clone()),
             cfg,
-            global_scratch: Vec::new(),
         }
     }
 
@@ -298,52 +248,19 @@ impl Hstf {
         let grid = select_grid(w, h, t, &self.cfg.grids);
         let mosaic = Fit::resize_and_pad(w, h, grid.cols * t, grid.rows * t);
         let n_tiles = grid.rows * grid.cols;
+        let tiles = out.alloc::<u8>("tiles", &[n_tiles, t, t, 3])?;
+        for (k, tile) in tiles.chunks_exact_mut(t * t * 3).enumerate() {
+            let (i, j) = (k / grid.cols, k % grid.cols);
+            mosaic.render_window(&raster, self.cfg.resize_filter, i * t, j * t, t, t, tile);
+        }
+        out.put::<i64>("tile_grid", &[2], &[grid.rows as i64, grid.cols as i64])?;
+
         let global = match self.cfg.global_view {
             GlobalView::Pad => Fit::resize_and_pad(w, h, t, t),
             GlobalView::Stretch => Fit::stretch(w, h, t, t),
         };
-        self.global_scratch.resize(t * t * 3, 0);
-        let tiles = out.alloc::<u8>("tiles", &[n_tiles, t, t, 3])?;
-        let mut windows: Vec<(Fit, usize, usize, usize, &mut [u8])> = tiles
-            .chunks_exact_mut(t * t * 3)
-            .enumerate()
-            .map(|(k, tile)| (mosaic, (k / grid.cols) * t, (k % grid.cols) * t, t, tile))
-            .collect();
-        windows.push((global, 0, 0, t, &mut self.global_scratch[..]));
-        let threads = if (n_tiles + 1) * t * t >= PARALLEL_MIN_PIXELS {
-            self.cfg.render_threads.min(t)
-        } else {
-            1
-        };
-        let filter = self.cfg.resize_filter;
-        let render = |bands: Vec<Band<'_>>| {
-            for b in bands {
-                b.fit
-                    .render_window(&raster, filter, b.row0, b.col0, b.rows, b.cols, b.out);
-            }
-        };
-        let mut lists = split_into_bands(windows, threads);
-        let own = lists.remove(0);
-        std::thread::scope(|scope| {
-            for list in lists {
-                // A thread the system refuses to start costs speed, not the step.
-                let (tx, rx) = std::sync::mpsc::channel();
-                let spawned = std::thread::Builder::new().spawn_scoped(scope, move || {
-                    if let Ok(list) = rx.recv() {
-                        render(list);
-                    }
-                });
-                match spawned {
-                    Ok(_) => {
-                        let _ = tx.send(list);
-                    }
-                    Err(_) => render(list),
-                }
-            }
-            render(own);
-        });
-        out.put::<i64>("tile_grid", &[2], &[grid.rows as i64, grid.cols as i64])?;
-        out.put::<u8>("global_view", &[t, t, 3], &self.global_scratch)?;
+        let gv = out.alloc::<u8>("global_view", &[t, t, 3])?;
+        global.render_window(&raster, self.cfg.resize_filter, 0, 0, t, t, gv);
 
         if self.cfg.emit_region {
             raster.copy_to(out.alloc::<u8>("region", &[h, w, 3])?);

@@ -17,7 +17,7 @@ use super::{
 };
 use crate::bundle::{LoadedBundle, LoadedGraph};
 use crate::dialogue::Dialogue;
-use crate::encoders::{take_first_image, TextEncoder, TextStates, VisionEncoder};
+use crate::encoders::{TextEncoder, TextStates, VisionEncoder};
 use crate::error::{Error, Result};
 use crate::generate::{ChatMessage, GenerateParams, Generator, Sampling};
 use crate::tensor::Tensor;
@@ -157,9 +157,7 @@ struct StepFeatures {
 
 pub(crate) struct EpisodeState {
     view_encoder: VisionEncoder,
-    /// A `map_vision` graph of the bundle's own; without one the view and the map images go
-    /// through the view's graph as one batch.
-    map_encoder: Option<VisionEncoder>,
+    map_encoder: VisionEncoder,
     hstf: PluginInstance,
     sta: PluginInstance,
     pnaq: PluginInstance,
@@ -175,6 +173,11 @@ pub(crate) struct EpisodeState {
 impl EpisodeState {
     pub(crate) fn new(nav: &Navigator) -> Result<EpisodeState> {
         let bundle = &nav.bundle;
+        let map_role = if bundle.graphs.contains_key("map_vision") {
+            "map_vision"
+        } else {
+            "vision"
+        };
         let can_ask = nav.options.ask
             && (bundle.graphs.contains_key("decoder")
                 || matches!(nav.options.questions, QuestionSource::Fixed(_)));
@@ -188,11 +191,7 @@ impl EpisodeState {
         }
         Ok(EpisodeState {
             view_encoder: VisionEncoder::new(bundle, "vision", true)?,
-            map_encoder: if bundle.graphs.contains_key("map_vision") {
-                Some(VisionEncoder::new(bundle, "map_vision", true)?)
-            } else {
-                None
-            },
+            map_encoder: VisionEncoder::new(bundle, map_role, true)?,
             hstf: nav.plugins.instantiate("map_builder", &json!({}))?,
             sta: nav.plugins.instantiate("history_cropper", &json!({}))?,
             pnaq: nav.plugins.instantiate("decision", &pnaq_overrides)?,
@@ -435,6 +434,10 @@ impl EpisodeState {
         timings: &mut Timings,
     ) -> Result<()> {
         let t = Instant::now();
+        let view_tokens = self.view_encoder.encode(&obs.view)?;
+        timings.add("vision", t);
+
+        let t = Instant::now();
         let v = obs.view;
         self.packed.clear();
         for row in 0..v.height {
@@ -485,10 +488,7 @@ impl EpisodeState {
         timings.add("hstf", t);
 
         let t = Instant::now();
-        let mut images = Vec::with_capacity(2 + rows * cols);
-        if self.map_encoder.is_none() {
-            images.push(obs.view);
-        }
+        let mut images = Vec::with_capacity(1 + rows * cols);
         images.push(crate::image::ImageView::packed(
             g_shape.dims()[1],
             g_shape.dims()[0],
@@ -498,24 +498,9 @@ impl EpisodeState {
             let bytes = &tiles[k * tile * tile * 3..(k + 1) * tile * tile * 3];
             images.push(crate::image::ImageView::packed(tile, tile, bytes)?);
         }
-        let (view_tokens, encoded) = match &mut self.map_encoder {
-            Some(map_encoder) => {
-                let encoded = map_encoder.encode_batch(&images);
-                drop(out);
-                timings.add("map_vision", t);
-                let t = Instant::now();
-                let view_tokens = self.view_encoder.encode(&obs.view)?;
-                timings.add("vision", t);
-                (view_tokens, encoded?)
-            }
-            None => {
-                let encoded = self.view_encoder.encode_batch(&images);
-                drop(out);
-                timings.add("vision", t);
-                let mut encoded = encoded?;
-                (take_first_image(&mut encoded)?, encoded)
-            }
-        };
+        let encoded = self.map_encoder.encode_batch(&images)?;
+        drop(out);
+        timings.add("map_vision", t);
 
         let t = Instant::now();
         let (n_img, n_tok, d) = (encoded.shape[0], encoded.shape[1], encoded.shape[2]);
