@@ -440,7 +440,16 @@ fn truncated_and_corrupt_graph_files_are_reported_by_onnx_runtime() {
 fn verify_lists_every_graph_tokenizer_and_plugin_with_its_sha256() {
     let tmp = copy_of_tiny();
     let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
-    let hstf = exe.parent().unwrap().join("deps/libaeronav_hstf.so");
+    // The search looks next to the binary before its deps/ directory; `cargo build --workspace`
+    // (the README's main job) puts a copy there, `cargo test` alone does not.
+    let dir = exe.parent().unwrap();
+    let hstf = [
+        dir.join("libaeronav_hstf.so"),
+        dir.join("deps/libaeronav_hstf.so"),
+    ]
+    .into_iter()
+    .find(|p| p.is_file())
+    .unwrap();
     let hstf_sha = sha256_hex(&std::fs::read(&hstf).unwrap());
     edit_manifest(tmp.path(), |m| {
         m["plugins"]["map_builder"]["sha256"] = hstf_sha.clone().into()
@@ -486,10 +495,12 @@ fn verify_lists_every_graph_tokenizer_and_plugin_with_its_sha256() {
             line.ends_with(": sha256 not pinned by the manifest"),
             "{line}"
         );
+        let library = format!("/lib{}.so ", id.replace('.', "_"));
         assert!(
-            line.contains(" sha256 ") && line.contains("/deps/lib"),
+            line.contains(" sha256 ") && line.contains(&format!(" from {}", dir.display())),
             "{line}"
         );
+        assert!(line.contains(&library), "{line}");
     }
     assert!(stdout.contains("OK (7 graphs"), "{stdout}");
 
