@@ -6,7 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import onnx
-from onnx import helper
+from onnx import helper, numpy_helper
 
 DINOV2_CUT = "/backbone/layernorm/Add_1_output_0"
 DINOV2_SOURCE_INPUT = "input_image"
@@ -95,8 +95,13 @@ def check_dinov2_cut(source: Path, cut: Path) -> dict:
 MINILM_IO = (("input_ids", "int64"), ("attention_mask", "int64"), ("token_type_ids", "int64"))
 
 
+# MatMulNBits block along K; 384 and 1536 are multiples of it.
+INT8_BLOCK = 128
+
+
 def copy_minilm(source: Path, out: Path) -> dict:
-    """MiniLM int8 graph as shipped, with the dynamic dims named like the manifest ("batch", "seq")."""
+    """MiniLM int8 graph with the dynamic dims named like the manifest ("batch", "seq") and its
+    weights kept int8 at run time (see `keep_weights_int8`); checked against the shipped graph."""
     model = onnx.load(str(source))
     names = [(i.name, i.type.tensor_type.elem_type) for i in model.graph.input]
     expected = [(n, onnx.TensorProto.INT64) for n, _ in MINILM_IO]
@@ -107,6 +112,120 @@ def copy_minilm(source: Path, out: Path) -> dict:
     for value in model.graph.input:
         _set_dims(value, ["batch", "seq"])
     _set_dims(model.graph.output[0], ["batch", "seq", 384])
+    converted = keep_weights_int8(model, source)
     onnx.checker.check_model(model)
     onnx.save(model, str(out))
-    return {"nodes": len(model.graph.node), "opset": [o.version for o in model.opset_import if o.domain in ("", "ai.onnx")][0]}
+    report = {"nodes": len(model.graph.node),
+              "opset": [o.version for o in model.opset_import if o.domain in ("", "ai.onnx")][0],
+              "int8_weights_kept": converted}
+    report["largest_difference_from_shipped"] = _compare_minilm(source, out)
+    return report
+
+
+def keep_weights_int8(model: onnx.ModelProto, source: Path) -> dict:
+    """The shipped graph stores each weight as int8 with a per-channel scale and dequantises it
+    in-graph (`Cast` then `Mul`). ONNX Runtime folds those constants at load, so the session held
+    90 MB of fp32 weights (and ≈ 170 MB more while folding) for a 22 MB file. Rewritten so the
+    weights stay int8 and the values the model computes with are the same:
+
+    - a weight only used as a MatMul's B, scale [1, N]: `MatMulNBits` with 8 bits, zero point 128
+      and the column's scale in every block, `accuracy_level` 0 (fp32 activations; the
+      dequantised weight is exactly the shipped `float(q) · scale`);
+    - an embedding table only read by `Gather`, scale [rows, 1]: the rows and their scales are
+      gathered first and dequantised after, which is the same arithmetic on fewer elements.
+    """
+    g = model.graph
+    init = {i.name: i for i in g.initializer}
+    producer = {o: n for n in g.node for o in n.output}
+    consumers: dict[str, list] = {}
+    for n in g.node:
+        for x in n.input:
+            consumers.setdefault(x, []).append(n)
+    replace: dict[int, list] = {}
+    drop: set[int] = set()
+    added = []
+    counts = {"matmul": 0, "gather": 0}
+    for mul in g.node:
+        if mul.op_type != "Mul" or len(mul.input) != 2:
+            continue
+        cast = producer.get(mul.input[0])
+        if cast is None or cast.op_type != "Cast" or cast.input[0] not in init:
+            continue
+        q_init, s_init = init[cast.input[0]], init.get(mul.input[1])
+        if q_init.data_type != onnx.TensorProto.INT8 or s_init is None:
+            continue
+        q = numpy_helper.to_array(q_init)
+        scale = numpy_helper.to_array(s_init).astype(np.float32)
+        users = consumers.get(mul.output[0], [])
+        if q.ndim != 2 or not users:
+            raise GraphSourceError(f"{source}: int8 weight {q_init.name} has shape {q.shape} and {len(users)} users; expected a 2-D weight")
+        rows, cols = q.shape
+        if scale.shape == (1, cols) and all(u.op_type == "MatMul" and u.input[1] == mul.output[0] for u in users):
+            blocks = -(-rows // INT8_BLOCK)
+            packed = np.full((cols, blocks * INT8_BLOCK), 128, np.uint8)
+            packed[:, :rows] = (q.T.astype(np.int16) + 128).astype(np.uint8)
+            base = mul.output[0]
+            added += [
+                numpy_helper.from_array(packed.reshape(cols, blocks, INT8_BLOCK), base + "_q8"),
+                numpy_helper.from_array(np.repeat(scale.reshape(cols, 1), blocks, axis=1).reshape(-1), base + "_q8_scales"),
+                numpy_helper.from_array(np.full(cols * blocks, 128, np.uint8), base + "_q8_zero_points"),
+            ]
+            for u in users:
+                replace[id(u)] = [helper.make_node(
+                    "MatMulNBits", [u.input[0], base + "_q8", base + "_q8_scales", base + "_q8_zero_points"],
+                    list(u.output), name=(u.name or base) + "_q8", domain="com.microsoft",
+                    K=rows, N=cols, bits=8, block_size=INT8_BLOCK, accuracy_level=0)]
+            counts["matmul"] += len(users)
+        elif scale.shape == (rows, 1) and all(
+                u.op_type == "Gather" and u.input[0] == mul.output[0]
+                and all(a.i == 0 for a in u.attribute if a.name == "axis") for u in users):
+            for u in users:
+                o = u.output[0]
+                replace[id(u)] = [
+                    helper.make_node("Gather", [q_init.name, u.input[1]], [o + "_q"], axis=0),
+                    helper.make_node("Gather", [s_init.name, u.input[1]], [o + "_scale"], axis=0),
+                    helper.make_node("Cast", [o + "_q"], [o + "_f"], to=onnx.TensorProto.FLOAT),
+                    helper.make_node("Mul", [o + "_f", o + "_scale"], [o]),
+                ]
+            counts["gather"] += len(users)
+        else:
+            raise GraphSourceError(
+                f"{source}: int8 weight {q_init.name} (scale {scale.shape}) is used by "
+                f"{[u.op_type for u in users]}; expected only MatMul (as B, scale [1, N]) or Gather (axis 0, scale [rows, 1])")
+        drop.update((id(cast), id(mul)))
+    nodes = []
+    for n in g.node:
+        if id(n) in replace:
+            nodes.extend(replace[id(n)])
+        elif id(n) not in drop:
+            nodes.append(n)
+    del g.node[:]
+    g.node.extend(nodes)
+    used = {x for n in g.node for x in n.input}
+    kept = [i for i in list(g.initializer) + added if i.name in used]
+    del g.initializer[:]
+    g.initializer.extend(kept)
+    if counts["matmul"] and not any(o.domain == "com.microsoft" for o in model.opset_import):
+        model.opset_import.append(helper.make_opsetid("com.microsoft", 1))
+    return counts
+
+
+def _compare_minilm(source: Path, converted: Path) -> float:
+    """Largest |difference| of last_hidden_state between the shipped and the converted graph on a
+    fixed batch (two sentences, one padded); refuses anything beyond float rounding."""
+    import onnxruntime as ort
+
+    rng = np.random.default_rng(7)
+    ids = rng.integers(1000, 30000, size=(2, 24)).astype(np.int64)
+    ids[:, 0], ids[0, -1], ids[1, 15] = 101, 102, 102
+    mask = np.ones_like(ids)
+    mask[1, 16:] = 0
+    feeds = {"input_ids": ids, "attention_mask": mask, "token_type_ids": np.zeros_like(ids)}
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 2
+    outs = [ort.InferenceSession(str(p), options, providers=["CPUExecutionProvider"]).run(None, feeds)[0]
+            for p in (source, converted)]
+    diff = float(np.abs(outs[0] - outs[1]).max())
+    if not diff < 1e-4:
+        raise GraphSourceError(f"{converted}: last_hidden_state differs from {source} by {diff}, expected < 1e-4")
+    return diff
