@@ -279,13 +279,18 @@ impl Bundle {
         for c in choices {
             self.check_graph_files(&c.role, c.variant.as_deref(), &c.spec, &mut problems);
         }
+        self.check_support_files(&mut problems);
+        problems
+    }
+
+    /// The tokenizers and the manifest's `files`.
+    fn check_support_files(&self, problems: &mut Vec<Problem>) {
         for tok in self.manifest.tokenizers.values() {
-            self.check_pinned(None, &tok.file, &tok.sha256, &mut problems);
+            self.check_pinned(None, &tok.file, &tok.sha256, problems);
         }
         for f in &self.manifest.files {
-            self.check_pinned(None, &f.file, &f.sha256, &mut problems);
+            self.check_pinned(None, &f.file, &f.sha256, problems);
         }
-        problems
     }
 
     fn check_graph_files(
@@ -492,34 +497,71 @@ impl Bundle {
     }
 
     /// Verifies the bundle and opens one session per selected graph.
+    ///
+    /// The files are hashed on a helper thread one graph ahead of the opening: a graph is handed
+    /// to ONNX Runtime only once its own files have matched their sha256, so what is loaded is
+    /// still only ever verified bytes, but hashing (≈ 1 ms per MB) no longer adds to start-up.
+    /// Any verification problem stops the opening and is reported as before, with every file's.
     pub fn load(self, options: &LoadOptions) -> Result<LoadedBundle> {
         let (choices, mut selection) = self.chosen_graphs(options);
-        let mut problems = self.verify_choices(&choices);
-        problems.append(&mut selection);
-        if !problems.is_empty() {
+        let mut problems = self.check_manifest();
+        if !problems.is_empty() || !selection.is_empty() {
+            problems = self.verify_choices(&choices);
+            problems.append(&mut selection);
             return Err(self.invalid(problems));
         }
         let rt = ort_env::runtime(options.ort_library.as_deref())?;
-        let mut graphs = BTreeMap::new();
-        for choice in choices {
-            match self.open_checked(rt, &choice.role, &choice.spec, options) {
-                Ok((path, session)) => {
-                    graphs.insert(
-                        choice.role.clone(),
-                        Arc::new(LoadedGraph {
-                            role: choice.role,
-                            variant: choice.variant,
-                            spec: choice.spec,
-                            path,
-                            session: Mutex::new(session),
-                        }),
-                    );
+        let (this, list) = (&self, &choices);
+        let (graphs, verified, opened) = std::thread::scope(|scope| {
+            let (tx, rx) = std::sync::mpsc::channel::<Vec<Problem>>();
+            let hasher = scope.spawn(move || {
+                let mut all = Vec::new();
+                for c in list {
+                    let mut p = Vec::new();
+                    this.check_graph_files(&c.role, c.variant.as_deref(), &c.spec, &mut p);
+                    let _ = tx.send(p.clone());
+                    all.append(&mut p);
                 }
-                Err(mut p) => problems.append(&mut p),
+                this.check_support_files(&mut all);
+                all
+            });
+            let mut graphs = BTreeMap::new();
+            let mut opened = Vec::new();
+            for choice in list {
+                // A closed channel means the hasher stopped early; its join reports why.
+                match rx.recv() {
+                    Ok(p) if p.is_empty() => {}
+                    _ => break,
+                }
+                match this.open_checked(rt, &choice.role, &choice.spec, options) {
+                    Ok((path, session)) => {
+                        graphs.insert(
+                            choice.role.clone(),
+                            Arc::new(LoadedGraph {
+                                role: choice.role.clone(),
+                                variant: choice.variant.clone(),
+                                spec: choice.spec.clone(),
+                                path,
+                                session: Mutex::new(session),
+                            }),
+                        );
+                    }
+                    Err(mut p) => opened.append(&mut p),
+                }
             }
-        }
-        if !problems.is_empty() {
-            return Err(self.invalid(problems));
+            let verified = hasher.join().unwrap_or_else(|_| {
+                vec![this.problem(
+                    None,
+                    None,
+                    "verifying the files: the hashing thread panicked",
+                )]
+            });
+            (graphs, verified, opened)
+        });
+        for p in [verified, opened] {
+            if !p.is_empty() {
+                return Err(self.invalid(p));
+            }
         }
         Ok(LoadedBundle {
             bundle: self,
