@@ -196,10 +196,15 @@ mod tests {
     }
 
     proptest::proptest! {
-        /// The row-wise renderer gives exactly what sampling every target pixel centre would.
+        /// The row-wise renderer gives exactly what sampling every target pixel centre would
+        /// (small sizes: every edge case; larger ones: long runs for the vector path, which
+        /// reads past a row and so is not taken on the buffer's last row).
         #[test]
         fn window_rendering_equals_per_pixel_sampling(
-            w in 1usize..9, h in 1usize..9, tw in 1usize..12, th in 1usize..12,
+            (w, h, tw, th) in proptest::prop_oneof![
+                (1usize..9, 1usize..9, 1usize..12, 1usize..12),
+                (20usize..90, 2usize..12, 20usize..90, 2usize..12),
+            ],
             seed in 0u32..1000, bilinear in proptest::bool::ANY, stretch in proptest::bool::ANY,
         ) {
             let data: Vec<u8> = (0..(w + 2) * (h + 1) * 3).map(|i| ((i as u32 * 37 + seed) % 256) as u8).collect();

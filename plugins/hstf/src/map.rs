@@ -192,6 +192,28 @@ impl GlobalMap {
     /// A canvas pixel belongs to the footprint when its centre does. The cost is proportional to
     /// the footprint's area in canvas pixels, whatever the length of the history.
     pub fn paste(&mut self, view: &RgbImage<'_>, pose: ViewPose) -> Result<PasteStats, PasteError> {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: AVX2 is present.
+            return unsafe { self.paste_avx2(view, pose) };
+        }
+        self.paste_any(view, pose)
+    }
+
+    /// The same code compiled for AVX2: `floor` becomes one instruction instead of a libm call
+    /// per sample (the results are the same: no floating-point operation changes).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn paste_avx2(
+        &mut self,
+        view: &RgbImage<'_>,
+        pose: ViewPose,
+    ) -> Result<PasteStats, PasteError> {
+        self.paste_any(view, pose)
+    }
+
+    #[inline(always)]
+    fn paste_any(&mut self, view: &RgbImage<'_>, pose: ViewPose) -> Result<PasteStats, PasteError> {
         let (w, h) = (view.width, view.height);
         if w == 0 || h == 0 || view.data.len() != w * h * 3 {
             return Err(PasteError::View(format!(

@@ -40,20 +40,24 @@ impl<'a> RgbImage<'a> {
         }
     }
 
+    #[inline]
     fn px(&self, row: usize, col: usize) -> [u8; 3] {
         let i = 3 * (row * self.width + col);
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
 
     /// Sample at continuous pixel coordinates `(u, v)` (pixel `(r, c)` covers `[c, c+1) × [r, r+1)`).
+    #[inline]
     pub fn nearest(&self, u: f64, v: f64) -> [u8; 3] {
         self.sample(u, v, Filter::Nearest)
     }
 
+    #[inline]
     pub fn bilinear(&self, u: f64, v: f64) -> [u8; 3] {
         self.sample(u, v, Filter::Bilinear)
     }
 
+    #[inline]
     pub fn sample(&self, u: f64, v: f64, filter: Filter) -> [u8; 3] {
         let (x, y) = (
             Tap::new(u, self.width, filter),
@@ -81,6 +85,7 @@ pub struct Tap {
 }
 
 impl Tap {
+    #[inline]
     pub fn new(coord: f64, n: usize, filter: Filter) -> Tap {
         let clamp = |p: f64| (p.max(0.0) as usize).min(n - 1);
         match filter {
@@ -127,46 +132,116 @@ pub fn blend(a: [u8; 3], b: [u8; 3], c: [u8; 3], d: [u8; 3], wx: u32, wy: u32) -
     out
 }
 
-/// The sampling taps of a run of output columns, as byte offsets into a source row.
+/// The sampling taps of a run of output columns, one per output byte (column × channel): the
+/// byte offsets of the two source bytes mixed into it and the weight of the second. Per byte
+/// rather than per pixel, so that a row is one uniform run that vector gathers can take.
 #[derive(Debug, Clone, Default)]
 pub struct ColumnTaps {
-    off0: Vec<usize>,
-    off1: Vec<usize>,
-    w: Vec<u32>,
+    off0: Vec<i32>,
+    off1: Vec<i32>,
+    w: Vec<i32>,
+    /// The largest offset: reading 4 bytes at every offset stays inside a row slice that has at
+    /// least `max_off + 4` bytes.
+    max_off: usize,
 }
 
 impl ColumnTaps {
     pub fn new(taps: impl IntoIterator<Item = Tap>) -> ColumnTaps {
         let mut c = ColumnTaps::default();
         for t in taps {
-            c.off0.push(3 * t.i0);
-            c.off1.push(3 * t.i1);
-            c.w.push(t.w);
+            for k in 0..3 {
+                let (o0, o1) = (3 * t.i0 + k, 3 * t.i1 + k);
+                c.max_off = c.max_off.max(o0).max(o1);
+                c.off0.push(o0 as i32);
+                c.off1.push(o1 as i32);
+                c.w.push(t.w as i32);
+            }
         }
         c
     }
 
+    /// Output columns.
     pub fn len(&self) -> usize {
-        self.w.len()
+        self.w.len() / 3
     }
 
     pub fn is_empty(&self) -> bool {
         self.w.is_empty()
     }
 
-    /// First-axis mix of one source row at every column: `out[3c + k]` for channel k.
+    /// First-axis mix of one source row at every output byte. `line` starts at the row's first
+    /// pixel and may run past the row (into the rest of the buffer): the vector path reads 4
+    /// bytes at each offset and is taken only when that stays inside `line`.
     fn horizontal(&self, line: &[u8], out: &mut [u32]) {
-        for (((dst, &o0), &o1), &w) in out
-            .chunks_exact_mut(3)
-            .zip(&self.off0)
-            .zip(&self.off1)
-            .zip(&self.w)
-        {
-            let (a, b) = (&line[o0..o0 + 3], &line[o1..o1 + 3]);
-            dst[0] = lerp(a[0], b[0], w);
-            dst[1] = lerp(a[1], b[1], w);
-            dst[2] = lerp(a[2], b[2], w);
+        #[cfg(target_arch = "x86_64")]
+        if self.max_off + 4 <= line.len() && simd::avx2() {
+            // SAFETY: AVX2 is present, and every 4-byte read at an offset is inside `line`.
+            unsafe { simd::horizontal(self, line, out) };
+            return;
         }
+        self.horizontal_scalar(line, out, 0);
+    }
+
+    fn horizontal_scalar(&self, line: &[u8], out: &mut [u32], from: usize) {
+        for (((dst, &o0), &o1), &w) in out[from..]
+            .iter_mut()
+            .zip(&self.off0[from..])
+            .zip(&self.off1[from..])
+            .zip(&self.w[from..])
+        {
+            *dst = lerp(line[o0 as usize], line[o1 as usize], w as u32);
+        }
+    }
+}
+
+/// Second-axis mix of a whole row.
+fn finish_row(top: &[u32], bottom: &[u32], w: u32, out: &mut [u8]) {
+    for ((dst, &t), &b) in out.iter_mut().zip(top).zip(bottom) {
+        *dst = finish(t, b, w);
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod simd {
+    //! The same integer arithmetic with AVX2: gathers for the first axis, and the second axis
+    //! compiled for AVX2 (the baseline x86-64 target has no 32-bit vector multiply).
+    use super::{finish_row, ColumnTaps, WEIGHT_BITS};
+    use std::arch::x86_64::*;
+
+    pub(super) fn avx2() -> bool {
+        std::is_x86_feature_detected!("avx2")
+    }
+
+    /// # Safety
+    /// AVX2 must be present and `taps.max_off + 4 <= line.len()`.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn horizontal(taps: &ColumnTaps, line: &[u8], out: &mut [u32]) {
+        let n = taps.w.len().min(out.len());
+        let base = line.as_ptr() as *const i32;
+        let low_byte = _mm256_set1_epi32(0xff);
+        let mut j = 0;
+        while j + 8 <= n {
+            let o0 = _mm256_loadu_si256(taps.off0.as_ptr().add(j) as *const __m256i);
+            let o1 = _mm256_loadu_si256(taps.off1.as_ptr().add(j) as *const __m256i);
+            let w = _mm256_loadu_si256(taps.w.as_ptr().add(j) as *const __m256i);
+            let a = _mm256_and_si256(_mm256_i32gather_epi32::<1>(base, o0), low_byte);
+            let b = _mm256_and_si256(_mm256_i32gather_epi32::<1>(base, o1), low_byte);
+            // a·(ONE − w) + b·w = a·ONE + (b − a)·w, exact in i32 (|·| < 2²⁰).
+            let v = _mm256_add_epi32(
+                _mm256_slli_epi32::<{ WEIGHT_BITS as i32 }>(a),
+                _mm256_mullo_epi32(_mm256_sub_epi32(b, a), w),
+            );
+            _mm256_storeu_si256(out.as_mut_ptr().add(j) as *mut __m256i, v);
+            j += 8;
+        }
+        taps.horizontal_scalar(line, out, j);
+    }
+
+    /// # Safety
+    /// AVX2 must be present.
+    #[target_feature(enable = "avx2")]
+    pub(super) unsafe fn finish(top: &[u32], bottom: &[u32], w: u32, out: &mut [u8]) {
+        finish_row(top, bottom, w, out)
     }
 }
 
@@ -198,8 +273,8 @@ impl<'a> RowRenderer<'a> {
         }
         let s = if keep == Some(0) { 1 } else { 0 };
         let base = 3 * ((self.src.row0 + row) * self.src.stride + self.src.col0);
-        let line = &self.src.data[base..base + 3 * self.src.cols];
-        self.cols.horizontal(line, &mut self.mixed[s]);
+        self.cols
+            .horizontal(&self.src.data[base..], &mut self.mixed[s]);
         self.rows[s] = Some(row);
         s
     }
@@ -213,9 +288,13 @@ impl<'a> RowRenderer<'a> {
             self.slot(row.i1, Some(s0))
         };
         let (top, bottom) = (&self.mixed[s0], &self.mixed[s1]);
-        for ((dst, &t), &b) in out.iter_mut().zip(top).zip(bottom) {
-            *dst = finish(t, b, row.w);
+        #[cfg(target_arch = "x86_64")]
+        if simd::avx2() {
+            // SAFETY: AVX2 is present.
+            unsafe { simd::finish(top, bottom, row.w, out) };
+            return;
         }
+        finish_row(top, bottom, row.w, out);
     }
 }
 
