@@ -106,10 +106,10 @@ pub fn bench_generation(
     let bundle = Bundle::open(bundle_dir)?;
     let graph = bundle.open_graph("decoder", variant, &load_options(ort_lib))?;
     let prompt_text = question_prompt(&bundle, instruction);
-    let loaded = LoadedBundle {
+    let loaded = LoadedBundle::from_graphs(
         bundle,
-        graphs: BTreeMap::from([("decoder".to_string(), Arc::new(graph))]),
-    };
+        BTreeMap::from([("decoder".to_string(), Arc::new(graph))]),
+    );
     let generator = Generator::new(&loaded)?;
     let prompt = generator.chat_prompt(&[ChatMessage::new("user", &prompt_text)])?;
     let params = GenerateParams {

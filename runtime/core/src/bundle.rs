@@ -14,6 +14,7 @@ use ort::session::builder::GraphOptimizationLevel;
 use ort::session::Session;
 use ort::value::{TensorElementType, ValueType};
 use sha2::{Digest, Sha256};
+use tokenizers::Tokenizer;
 
 use crate::contract::{self, GraphTensor};
 use crate::error::{Error, Result};
@@ -111,7 +112,13 @@ pub struct LoadedGraph {
 pub struct LoadedBundle {
     pub bundle: Bundle,
     pub graphs: BTreeMap<String, Arc<LoadedGraph>>,
+    /// Tokenizers parsed during the load, once verified (see [`Bundle::load`]), until the
+    /// encoder or generator that needs one takes it.
+    parsed_tokenizers: Mutex<BTreeMap<String, Tokenizer>>,
 }
+
+/// The tokenizers of `manifest.tokenizers` a load parses, by the role that uses them.
+const TOKENIZER_ROLES: [(&str, &str); 2] = [("text", "text_encoder"), ("decoder", "decoder")];
 
 impl std::fmt::Debug for LoadedBundle {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -502,6 +509,8 @@ impl Bundle {
     /// to ONNX Runtime only once its own files have matched their sha256, so what is loaded is
     /// still only ever verified bytes, but hashing (≈ 1 ms per MB) no longer adds to start-up.
     /// Any verification problem stops the opening and is reported as before, with every file's.
+    /// Once every file has matched, the helper also parses the tokenizers of the loaded roles
+    /// (≈ 30 ms for MiniLM's), which the encoders then take instead of parsing them again.
     pub fn load(self, options: &LoadOptions) -> Result<LoadedBundle> {
         let (choices, mut selection) = self.chosen_graphs(options);
         let mut problems = self.check_manifest();
@@ -512,7 +521,7 @@ impl Bundle {
         }
         let rt = ort_env::runtime(options.ort_library.as_deref())?;
         let (this, list) = (&self, &choices);
-        let (graphs, verified, opened) = std::thread::scope(|scope| {
+        let (graphs, verified, opened, parsed) = std::thread::scope(|scope| {
             let (tx, rx) = std::sync::mpsc::channel::<Vec<Problem>>();
             let hasher = scope.spawn(move || {
                 let mut all = Vec::new();
@@ -523,7 +532,26 @@ impl Bundle {
                     all.append(&mut p);
                 }
                 this.check_support_files(&mut all);
-                all
+                let mut parsed = BTreeMap::new();
+                if all.is_empty() {
+                    for (key, role) in TOKENIZER_ROLES {
+                        let Some(spec) = this.manifest.tokenizers.get(key) else {
+                            continue;
+                        };
+                        if !list.iter().any(|c| c.role == role) {
+                            continue;
+                        }
+                        // A file that does not parse is left to the encoder, which reports it.
+                        if let Ok(t) = this
+                            .file_path(&spec.file)
+                            .map_err(drop)
+                            .and_then(|p| Tokenizer::from_file(p).map_err(drop))
+                        {
+                            parsed.insert(key.to_string(), t);
+                        }
+                    }
+                }
+                (all, parsed)
             });
             let mut graphs = BTreeMap::new();
             let mut opened = Vec::new();
@@ -549,14 +577,15 @@ impl Bundle {
                     Err(mut p) => opened.append(&mut p),
                 }
             }
-            let verified = hasher.join().unwrap_or_else(|_| {
-                vec![this.problem(
+            let (verified, parsed) = hasher.join().unwrap_or_else(|_| {
+                let problem = this.problem(
                     None,
                     None,
                     "verifying the files: the hashing thread panicked",
-                )]
+                );
+                (vec![problem], BTreeMap::new())
             });
-            (graphs, verified, opened)
+            (graphs, verified, opened, parsed)
         });
         for p in [verified, opened] {
             if !p.is_empty() {
@@ -566,6 +595,7 @@ impl Bundle {
         Ok(LoadedBundle {
             bundle: self,
             graphs,
+            parsed_tokenizers: Mutex::new(parsed),
         })
     }
 
@@ -628,6 +658,24 @@ impl Bundle {
 }
 
 impl LoadedBundle {
+    /// A bundle with graphs the caller opened itself (for example with [`Bundle::open_graph`]);
+    /// its tokenizers are parsed when an encoder needs them.
+    pub fn from_graphs(bundle: Bundle, graphs: BTreeMap<String, Arc<LoadedGraph>>) -> LoadedBundle {
+        LoadedBundle {
+            bundle,
+            graphs,
+            parsed_tokenizers: Mutex::new(BTreeMap::new()),
+        }
+    }
+
+    /// The tokenizer `manifest.tokenizers.<key>` if the load parsed it and nobody took it yet.
+    pub(crate) fn take_parsed_tokenizer(&self, key: &str) -> Option<Tokenizer> {
+        self.parsed_tokenizers
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .remove(key)
+    }
+
     pub fn graph(&self, role: &str) -> Result<Arc<LoadedGraph>> {
         self.graphs.get(role).cloned().ok_or_else(|| Error::Role {
             bundle: self.bundle.dir.clone(),

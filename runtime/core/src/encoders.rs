@@ -138,7 +138,10 @@ impl TextEncoder {
             path: path.clone(),
             message: e.to_string(),
         };
-        let mut tokenizer = Tokenizer::from_file(&path).map_err(tok_err)?;
+        let mut tokenizer = match bundle.take_parsed_tokenizer("text") {
+            Some(t) => t,
+            None => Tokenizer::from_file(&path).map_err(tok_err)?,
+        };
         let mut counter = tokenizer.clone();
         counter.with_truncation(None).map_err(tok_err)?;
         counter.with_padding(None);

@@ -118,10 +118,13 @@ impl Generator {
                 )
             })?;
         let tokenizer_path = bundle.bundle.dir.join(&tok_spec.file);
-        let tokenizer = Tokenizer::from_file(&tokenizer_path).map_err(|e| Error::Tokenizer {
-            path: tokenizer_path.clone(),
-            message: e.to_string(),
-        })?;
+        let tokenizer = match bundle.take_parsed_tokenizer("decoder") {
+            Some(t) => t,
+            None => Tokenizer::from_file(&tokenizer_path).map_err(|e| Error::Tokenizer {
+                path: tokenizer_path.clone(),
+                message: e.to_string(),
+            })?,
+        };
         let spec = bundle
             .bundle
             .manifest

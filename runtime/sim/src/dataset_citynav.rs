@@ -451,7 +451,7 @@ fn open_bundle(dir: &Path, ort_library: Option<&Path>) -> Result<LoadedBundle, S
             Arc::new(bundle.open_graph(role, None, &options)?),
         );
     }
-    Ok(LoadedBundle { bundle, graphs })
+    Ok(LoadedBundle::from_graphs(bundle, graphs))
 }
 
 /// Signed turn (radians, counter-clockwise positive, CityNav's yaw sense) from the pose's heading
