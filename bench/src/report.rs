@@ -329,7 +329,7 @@ impl Report {
             }
             let _ = writeln!(
                 s,
-                "\nRatios aeronav / Python: cold start {}, peak RSS {}. aeronav verifies the sha256 of the files it loads before loading them: {:.0} ms of its opening (page cache warm).",
+                "\nRatios aeronav / Python: cold start {}, peak RSS {}. aeronav verifies the sha256 of the files it loads (each before ONNX Runtime reads it): {:.0} ms of hashing (page cache warm), on a helper thread beside the opening.",
                 opt(c.cold_start_ratio, 2),
                 opt(c.peak_rss_ratio, 2),
                 c.aeronav_bundle_verify_ms
