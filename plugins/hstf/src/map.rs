@@ -193,7 +193,7 @@ impl GlobalMap {
     /// the footprint's area in canvas pixels, whatever the length of the history.
     pub fn paste(&mut self, view: &RgbImage<'_>, pose: ViewPose) -> Result<PasteStats, PasteError> {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") {
+        if crate::raster::simd::avx2() {
             // SAFETY: AVX2 is present.
             return unsafe { self.paste_avx2(view, pose) };
         }

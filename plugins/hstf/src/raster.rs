@@ -202,13 +202,14 @@ fn finish_row(top: &[u32], bottom: &[u32], w: u32, out: &mut [u8]) {
 }
 
 #[cfg(target_arch = "x86_64")]
-mod simd {
+pub(crate) mod simd {
     //! The same integer arithmetic with AVX2: gathers for the first axis, and the second axis
     //! compiled for AVX2 (the baseline x86-64 target has no 32-bit vector multiply).
     use super::{finish_row, ColumnTaps, WEIGHT_BITS};
     use std::arch::x86_64::*;
 
-    pub(super) fn avx2() -> bool {
+    /// Whether the AVX2 paths may run (the crate's one place that asks).
+    pub(crate) fn avx2() -> bool {
         std::is_x86_feature_detected!("avx2")
     }
 

@@ -522,13 +522,14 @@ impl Bundle {
         let rt = ort_env::runtime(options.ort_library.as_deref())?;
         let (this, list) = (&self, &choices);
         let (graphs, verified, opened, parsed) = std::thread::scope(|scope| {
-            let (tx, rx) = std::sync::mpsc::channel::<Vec<Problem>>();
+            // Per graph, in order: whether its files matched (the problems are in the join).
+            let (tx, rx) = std::sync::mpsc::channel::<bool>();
             let hasher = scope.spawn(move || {
                 let mut all = Vec::new();
                 for c in list {
                     let mut p = Vec::new();
                     this.check_graph_files(&c.role, c.variant.as_deref(), &c.spec, &mut p);
-                    let _ = tx.send(p.clone());
+                    let _ = tx.send(p.is_empty());
                     all.append(&mut p);
                 }
                 this.check_support_files(&mut all);
@@ -557,9 +558,8 @@ impl Bundle {
             let mut opened = Vec::new();
             for choice in list {
                 // A closed channel means the hasher stopped early; its join reports why.
-                match rx.recv() {
-                    Ok(p) if p.is_empty() => {}
-                    _ => break,
+                if rx.recv() != Ok(true) {
+                    break;
                 }
                 match this.open_checked(rt, &choice.role, &choice.spec, options) {
                     Ok((path, session)) => {
