@@ -114,6 +114,19 @@ impl Outputs {
         name: &str,
         shape: &[usize],
     ) -> Result<&mut [T], PluginError> {
+        let out = self.alloc_for_overwrite::<T>(name, shape)?;
+        out.fill(T::default());
+        Ok(out)
+    }
+
+    /// [`Outputs::alloc`] without the zero fill, for an output the plugin then writes in full:
+    /// the elements hold what an earlier call left in this output's buffer (zeros where it grew).
+    /// It saves a pass over outputs of megabytes written every call.
+    pub fn alloc_for_overwrite<T: OutputElement>(
+        &mut self,
+        name: &str,
+        shape: &[usize],
+    ) -> Result<&mut [T], PluginError> {
         let bug = |m: String| PluginError::failed(format!("plugin bug: output `{name}`: {m}"));
         if name.is_empty() || name.as_bytes().contains(&0) {
             return Err(bug(
@@ -164,7 +177,7 @@ impl Outputs {
         }
         self.used += 1;
         let vec = T::vec_mut(&mut slot.buffer).expect("buffer type set above");
-        vec.clear();
+        vec.truncate(count);
         vec.resize(count, T::default());
         Ok(vec.as_mut_slice())
     }
@@ -183,7 +196,8 @@ impl Outputs {
                 data.len()
             )));
         }
-        self.alloc::<T>(name, shape)?.copy_from_slice(data);
+        self.alloc_for_overwrite::<T>(name, shape)?
+            .copy_from_slice(data);
         Ok(())
     }
 
@@ -261,6 +275,30 @@ mod tests {
         assert_eq!(raw.len(), 2);
         let checked = unsafe { TensorView::from_raw(&raw[1]) }.unwrap();
         assert_eq!(checked.bytes(), "héllo".as_bytes());
+    }
+
+    #[test]
+    fn overwrite_allocations_keep_old_elements_and_zero_new_ones() {
+        let mut out = Outputs::new();
+        out.put::<f32>("a", &[3], &[1.0, 2.0, 3.0]).unwrap();
+        out.clear();
+        assert_eq!(
+            out.alloc_for_overwrite::<f32>("a", &[2]).unwrap(),
+            &[1.0, 2.0]
+        );
+        out.clear();
+        let grown = out.alloc_for_overwrite::<f32>("a", &[4]).unwrap();
+        assert_eq!(
+            grown,
+            &[1.0, 2.0, 0.0, 0.0],
+            "kept, then zeros where it grew"
+        );
+        out.clear();
+        assert_eq!(
+            out.alloc::<f32>("a", &[4]).unwrap(),
+            &[0.0; 4],
+            "alloc still zeroes"
+        );
     }
 
     #[test]
