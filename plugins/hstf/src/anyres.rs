@@ -135,6 +135,10 @@ impl Fit {
             }
             line[..3 * c_lo].fill(0);
             line[3 * c_hi..].fill(0);
+            if tr + 1 < self.off_v + self.new_h && r + 1 < rows {
+                let next = ((tr + 1 - self.off_v) as f64 + 0.5) / sv;
+                renderer.prefetch(Tap::new(next, src.rows, filter));
+            }
             let v = ((tr - self.off_v) as f64 + 0.5) / sv;
             renderer.render(Tap::new(v, src.rows, filter), &mut line[3 * c_lo..3 * c_hi]);
         }

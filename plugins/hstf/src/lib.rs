@@ -248,7 +248,8 @@ impl Hstf {
         let grid = select_grid(w, h, t, &self.cfg.grids);
         let mosaic = Fit::resize_and_pad(w, h, grid.cols * t, grid.rows * t);
         let n_tiles = grid.rows * grid.cols;
-        let tiles = out.alloc::<u8>("tiles", &[n_tiles, t, t, 3])?;
+        // `render_window` writes every byte of a window (the padding as zeros).
+        let tiles = out.alloc_for_overwrite::<u8>("tiles", &[n_tiles, t, t, 3])?;
         for (k, tile) in tiles.chunks_exact_mut(t * t * 3).enumerate() {
             let (i, j) = (k / grid.cols, k % grid.cols);
             mosaic.render_window(&raster, self.cfg.resize_filter, i * t, j * t, t, t, tile);
@@ -259,7 +260,7 @@ impl Hstf {
             GlobalView::Pad => Fit::resize_and_pad(w, h, t, t),
             GlobalView::Stretch => Fit::stretch(w, h, t, t),
         };
-        let gv = out.alloc::<u8>("global_view", &[t, t, 3])?;
+        let gv = out.alloc_for_overwrite::<u8>("global_view", &[t, t, 3])?;
         global.render_window(&raster, self.cfg.resize_filter, 0, 0, t, t, gv);
 
         if self.cfg.emit_region {

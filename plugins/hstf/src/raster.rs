@@ -132,80 +132,94 @@ pub fn blend(a: [u8; 3], b: [u8; 3], c: [u8; 3], d: [u8; 3], wx: u32, wy: u32) -
     out
 }
 
-/// The sampling taps of a run of output columns, one per output byte (column × channel): the
-/// byte offsets of the two source bytes mixed into it and the weight of the second. Per byte
-/// rather than per pixel, so that a row is one uniform run that vector gathers can take.
+/// The sampling taps of a run of output columns, one per output pixel: the byte offset of the
+/// first of its two source pixels, and the weights of the first and second as (first, second)
+/// pairs, one per channel plus a zero pair. The second pixel is always the one after the first (a
+/// tap clamped to one pixel has weights `(WEIGHT_ONE, 0)`: `lerp(a, a, w) = a · WEIGHT_ONE`), so
+/// one 8-byte read holds both, and the pairs are what a multiply-add of 16-bit pairs takes.
 #[derive(Debug, Clone, Default)]
 pub struct ColumnTaps {
-    off0: Vec<i32>,
-    off1: Vec<i32>,
-    w: Vec<i32>,
-    /// The largest offset: reading 4 bytes at every offset stays inside a row slice that has at
-    /// least `max_off + 4` bytes.
-    max_off: usize,
+    off: Vec<usize>,
+    weights: Vec<[i16; 8]>,
 }
+
+/// Values per output pixel in a row mixed along x: R, G, B and one unused slot, so that two pixels
+/// fill one 256-bit vector.
+const SLOTS: usize = 4;
 
 impl ColumnTaps {
     pub fn new(taps: impl IntoIterator<Item = Tap>) -> ColumnTaps {
         let mut c = ColumnTaps::default();
         for t in taps {
-            for k in 0..3 {
-                let (o0, o1) = (3 * t.i0 + k, 3 * t.i1 + k);
-                c.max_off = c.max_off.max(o0).max(o1);
-                c.off0.push(o0 as i32);
-                c.off1.push(o1 as i32);
-                c.w.push(t.w as i32);
-            }
+            let w = if t.i1 == t.i0 { 0 } else { t.w };
+            debug_assert!(t.i1 == t.i0 || t.i1 == t.i0 + 1, "a tap reads neighbours");
+            let (first, second) = ((WEIGHT_ONE - w) as i16, w as i16);
+            c.off.push(3 * t.i0);
+            c.weights
+                .push([first, second, first, second, first, second, 0, 0]);
         }
         c
     }
 
     /// Output columns.
     pub fn len(&self) -> usize {
-        self.w.len() / 3
+        self.off.len()
     }
 
     pub fn is_empty(&self) -> bool {
-        self.w.is_empty()
+        self.off.is_empty()
     }
 
-    /// First-axis mix of one source row at every output byte. `line` starts at the row's first
-    /// pixel and may run past the row (into the rest of the buffer): the vector path reads 4
-    /// bytes at each offset and is taken only when that stays inside `line`.
-    fn horizontal(&self, line: &[u8], out: &mut [u32]) {
+    /// First-axis mix of one source row at every output pixel, [`SLOTS`] values each. `line`
+    /// starts at the row's first pixel and may run past the row (into the rest of the buffer).
+    fn horizontal(&self, line: &[u8], out: &mut [i32]) {
         #[cfg(target_arch = "x86_64")]
-        if self.max_off + 4 <= line.len() && simd::avx2() {
-            // SAFETY: AVX2 is present, and every 4-byte read at an offset is inside `line`.
+        if simd::avx2() {
+            // SAFETY: AVX2 is present.
             unsafe { simd::horizontal(self, line, out) };
             return;
         }
         self.horizontal_scalar(line, out, 0);
     }
 
-    fn horizontal_scalar(&self, line: &[u8], out: &mut [u32], from: usize) {
-        for (((dst, &o0), &o1), &w) in out[from..]
-            .iter_mut()
-            .zip(&self.off0[from..])
-            .zip(&self.off1[from..])
-            .zip(&self.w[from..])
+    /// From output pixel `from` on. The second pixel is read only when its weight is not 0, so
+    /// a tap clamped at the end of the buffer reads nothing past it.
+    fn horizontal_scalar(&self, line: &[u8], out: &mut [i32], from: usize) {
+        for ((dst, &o), w) in out[SLOTS * from..]
+            .chunks_exact_mut(SLOTS)
+            .zip(&self.off[from..])
+            .zip(&self.weights[from..])
         {
-            *dst = lerp(line[o0 as usize], line[o1 as usize], w as u32);
+            let next = if w[1] == 0 { 0 } else { 3 };
+            for k in 0..3 {
+                let (a, b) = (line[o + k] as i32, line[o + next + k] as i32);
+                dst[k] = a * w[0] as i32 + b * w[1] as i32;
+            }
+            dst[3] = 0;
         }
     }
 }
 
-/// Second-axis mix of a whole row.
-fn finish_row(top: &[u32], bottom: &[u32], w: u32, out: &mut [u8]) {
-    for ((dst, &t), &b) in out.iter_mut().zip(top).zip(bottom) {
-        *dst = finish(t, b, w);
+/// Second-axis mix of a whole row (`SLOTS` values per pixel in, 3 bytes out), from pixel `from`.
+fn finish_row(top: &[i32], bottom: &[i32], w: u32, out: &mut [u8], from: usize) {
+    for ((dst, t), b) in out[3 * from..]
+        .chunks_exact_mut(3)
+        .zip(top[SLOTS * from..].chunks_exact(SLOTS))
+        .zip(bottom[SLOTS * from..].chunks_exact(SLOTS))
+    {
+        for k in 0..3 {
+            dst[k] = finish(t[k] as u32, b[k] as u32, w);
+        }
     }
 }
 
 #[cfg(target_arch = "x86_64")]
 pub(crate) mod simd {
-    //! The same integer arithmetic with AVX2: gathers for the first axis, and the second axis
-    //! compiled for AVX2 (the baseline x86-64 target has no 32-bit vector multiply).
-    use super::{finish_row, ColumnTaps, WEIGHT_BITS};
+    //! The same integer arithmetic with AVX2. First axis: each output pixel's two source pixels
+    //! come from one 8-byte read, are spread into 16-bit (first, second) pairs per channel by a
+    //! byte shuffle and mixed by one multiply-add of pairs, two pixels per vector. Second axis:
+    //! eight pixels at a time, narrowed back to bytes and repacked from 4 to 3 bytes per pixel.
+    use super::{finish_row, ColumnTaps, ROUND, SLOTS, WEIGHT_BITS};
     use std::arch::x86_64::*;
 
     /// Whether the AVX2 paths may run (the crate's one place that asks).
@@ -214,35 +228,84 @@ pub(crate) mod simd {
     }
 
     /// # Safety
-    /// AVX2 must be present and `taps.max_off + 4 <= line.len()`.
+    /// AVX2 must be present.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn horizontal(taps: &ColumnTaps, line: &[u8], out: &mut [u32]) {
-        let n = taps.w.len().min(out.len());
-        let base = line.as_ptr() as *const i32;
-        let low_byte = _mm256_set1_epi32(0xff);
-        let mut j = 0;
-        while j + 8 <= n {
-            let o0 = _mm256_loadu_si256(taps.off0.as_ptr().add(j) as *const __m256i);
-            let o1 = _mm256_loadu_si256(taps.off1.as_ptr().add(j) as *const __m256i);
-            let w = _mm256_loadu_si256(taps.w.as_ptr().add(j) as *const __m256i);
-            let a = _mm256_and_si256(_mm256_i32gather_epi32::<1>(base, o0), low_byte);
-            let b = _mm256_and_si256(_mm256_i32gather_epi32::<1>(base, o1), low_byte);
-            // a·(ONE − w) + b·w = a·ONE + (b − a)·w, exact in i32 (|·| < 2²⁰).
-            let v = _mm256_add_epi32(
-                _mm256_slli_epi32::<{ WEIGHT_BITS as i32 }>(a),
-                _mm256_mullo_epi32(_mm256_sub_epi32(b, a), w),
-            );
-            _mm256_storeu_si256(out.as_mut_ptr().add(j) as *mut __m256i, v);
-            j += 8;
+    pub(super) unsafe fn horizontal(taps: &ColumnTaps, line: &[u8], out: &mut [i32]) {
+        let n = taps.len().min(out.len() / SLOTS);
+        // Bytes R G B R' G' B' of a pixel and the next → (R, R'), (G, G'), (B, B'), (0, 0).
+        #[rustfmt::skip]
+        let spread = _mm256_setr_epi8(
+            0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, -1, -1, -1, -1,
+            0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, -1, -1, -1, -1,
+        );
+        let mut p = 0;
+        while p + 2 <= n {
+            let (o0, o1) = (taps.off[p], taps.off[p + 1]);
+            if o0.max(o1) + 8 > line.len() {
+                break;
+            }
+            // SAFETY: both 8-byte reads are inside `line` (checked above); the weights of pixels
+            // p and p + 1 are 32 contiguous bytes; 2 · SLOTS values from SLOTS · p are in `out`.
+            let first = _mm_loadl_epi64(line.as_ptr().add(o0) as *const __m128i);
+            let second = _mm_loadl_epi64(line.as_ptr().add(o1) as *const __m128i);
+            let pairs = _mm256_shuffle_epi8(_mm256_set_m128i(second, first), spread);
+            let w = _mm256_loadu_si256(taps.weights.as_ptr().add(p) as *const __m256i);
+            let mixed = _mm256_madd_epi16(pairs, w);
+            _mm256_storeu_si256(out.as_mut_ptr().add(SLOTS * p) as *mut __m256i, mixed);
+            p += 2;
         }
-        taps.horizontal_scalar(line, out, j);
+        taps.horizontal_scalar(line, out, p);
     }
 
     /// # Safety
     /// AVX2 must be present.
     #[target_feature(enable = "avx2")]
-    pub(super) unsafe fn finish(top: &[u32], bottom: &[u32], w: u32, out: &mut [u8]) {
-        finish_row(top, bottom, w, out)
+    pub(super) unsafe fn finish(top: &[i32], bottom: &[i32], w: u32, out: &mut [u8]) {
+        let n = (out.len() / 3)
+            .min(top.len() / SLOTS)
+            .min(bottom.len() / SLOTS);
+        let weight = _mm256_set1_epi32(w as i32);
+        let round = _mm256_set1_epi32(ROUND as i32);
+        // After the two packs a lane holds pixels (0, 2, 4, 6), the other (1, 3, 5, 7).
+        let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+        #[rustfmt::skip]
+        let drop_slot = _mm256_setr_epi8(
+            0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
+            0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
+        );
+        let mut p = 0;
+        // Each lane is stored as 16 bytes of which the last 4 are overwritten later: the second
+        // store ends 4 bytes past this iteration's 24.
+        while p + 8 <= n && 3 * p + 28 <= out.len() {
+            let mut v = [_mm256_setzero_si256(); 4];
+            for (q, v) in v.iter_mut().enumerate() {
+                let at = SLOTS * (p + 2 * q);
+                // SAFETY: pixels p .. p + 8 are inside `top` and `bottom` (n above).
+                let t = _mm256_loadu_si256(top.as_ptr().add(at) as *const __m256i);
+                let b = _mm256_loadu_si256(bottom.as_ptr().add(at) as *const __m256i);
+                // t·(ONE − w) + b·w = t·ONE + (b − t)·w: exact in wrapping i32, result < 2³¹.
+                let mix = _mm256_add_epi32(
+                    _mm256_slli_epi32::<{ WEIGHT_BITS as i32 }>(t),
+                    _mm256_mullo_epi32(_mm256_sub_epi32(b, t), weight),
+                );
+                *v = _mm256_srli_epi32::<{ 2 * WEIGHT_BITS as i32 }>(_mm256_add_epi32(mix, round));
+            }
+            let words = [
+                _mm256_packus_epi32(v[0], v[1]),
+                _mm256_packus_epi32(v[2], v[3]),
+            ];
+            let bytes = _mm256_packus_epi16(words[0], words[1]);
+            let rgb = _mm256_shuffle_epi8(_mm256_permutevar8x32_epi32(bytes, order), drop_slot);
+            // SAFETY: 3p + 28 ≤ out.len() (loop condition).
+            let dst = out.as_mut_ptr().add(3 * p);
+            _mm_storeu_si128(dst as *mut __m128i, _mm256_castsi256_si128(rgb));
+            _mm_storeu_si128(
+                dst.add(12) as *mut __m128i,
+                _mm256_extracti128_si256::<1>(rgb),
+            );
+            p += 8;
+        }
+        finish_row(top, bottom, w, out, p);
     }
 }
 
@@ -252,12 +315,12 @@ pub struct RowRenderer<'a> {
     src: RgbRect<'a>,
     cols: &'a ColumnTaps,
     rows: [Option<usize>; 2],
-    mixed: [Vec<u32>; 2],
+    mixed: [Vec<i32>; 2],
 }
 
 impl<'a> RowRenderer<'a> {
     pub fn new(src: RgbRect<'a>, cols: &'a ColumnTaps) -> RowRenderer<'a> {
-        let n = 3 * cols.len();
+        let n = SLOTS * cols.len();
         RowRenderer {
             src,
             cols,
@@ -280,6 +343,35 @@ impl<'a> RowRenderer<'a> {
         s
     }
 
+    /// Asks the CPU to start loading the source rows that `row` will mix (those not mixed
+    /// already), so that they arrive while the current row is rendered: the canvas is far larger
+    /// than the caches and each output row reads new source rows.
+    pub fn prefetch(&self, row: Tap) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            let (Some(&first), Some(&last)) = (self.cols.off.first(), self.cols.off.last()) else {
+                return;
+            };
+            for r in [row.i0, row.i1] {
+                if self.rows.contains(&Some(r)) {
+                    continue;
+                }
+                let base = 3 * ((self.src.row0 + r) * self.src.stride + self.src.col0);
+                let end = (base + last + 6).min(self.src.data.len());
+                let mut at = base + first;
+                while at < end {
+                    // SAFETY: a prefetch is only a hint and never faults; `at` is inside `data`.
+                    unsafe {
+                        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                            self.src.data.as_ptr().add(at) as *const i8,
+                        )
+                    };
+                    at += 64;
+                }
+            }
+        }
+    }
+
     /// One output row (`3 · cols.len()` bytes) sampled at the vertical tap `row`.
     pub fn render(&mut self, row: Tap, out: &mut [u8]) {
         let s0 = self.slot(row.i0, None);
@@ -295,7 +387,7 @@ impl<'a> RowRenderer<'a> {
             unsafe { simd::finish(top, bottom, row.w, out) };
             return;
         }
-        finish_row(top, bottom, row.w, out);
+        finish_row(top, bottom, row.w, out, 0);
     }
 }
 
@@ -374,5 +466,35 @@ mod tests {
         );
         assert_eq!(img.nearest(1.99, 0.0), [255, 255, 255]);
         assert_eq!(img.nearest(0.99, 0.0), [0, 0, 0]);
+    }
+
+    /// The vector paths and the portable ones give the same values, including at the tails, at
+    /// clamped edges and where the 8-byte reads would run past the buffer.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn vector_and_portable_paths_agree() {
+        if !simd::avx2() {
+            return;
+        }
+        for (src_w, out_w) in [(1, 1), (5, 3), (37, 16), (300, 224), (90, 448), (448, 448)] {
+            let line: Vec<u8> = (0..src_w * 3).map(|i| (i * 89 % 256) as u8).collect();
+            let taps = ColumnTaps::new((0..out_w).map(|c| {
+                let u = (c as f64 + 0.5) * src_w as f64 / out_w as f64;
+                Tap::new(u, src_w, Filter::Bilinear)
+            }));
+            let (mut fast, mut portable) = (vec![-1; SLOTS * out_w], vec![-2; SLOTS * out_w]);
+            // SAFETY: AVX2 is present.
+            unsafe { simd::horizontal(&taps, &line, &mut fast) };
+            taps.horizontal_scalar(&line, &mut portable, 0);
+            assert_eq!(fast, portable, "first axis, {src_w} → {out_w}");
+            let bottom: Vec<i32> = portable.iter().rev().copied().collect();
+            for w in [0, 1, 700, WEIGHT_ONE - 1, WEIGHT_ONE] {
+                let (mut a, mut b) = (vec![1u8; 3 * out_w], vec![2u8; 3 * out_w]);
+                // SAFETY: AVX2 is present.
+                unsafe { simd::finish(&portable, &bottom, w, &mut a) };
+                finish_row(&portable, &bottom, w, &mut b, 0);
+                assert_eq!(a, b, "second axis, {out_w} pixels, w {w}");
+            }
+        }
     }
 }
