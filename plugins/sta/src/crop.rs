@@ -97,23 +97,29 @@ pub fn gather_crop(
     cells: &mut [i64],
 ) -> usize {
     let d = map.dim;
-    tokens.fill(0.0);
-    mask.fill(0.0);
-    cells.fill(-1);
     let mut valid = 0;
+    // Each slot is written once, with the cell's features or with zeros: at a full history
+    // this is a megabyte per step.
     for (slot, &(dr, dc)) in offsets.iter().enumerate() {
         let (r, c) = (center.0 + dr, center.1 + dc);
+        let dst = &mut tokens[slot * d..(slot + 1) * d];
         if r < 0 || c < 0 || r >= map.rows as i64 || c >= map.cols as i64 {
+            dst.fill(0.0);
+            mask[slot] = 0.0;
+            cells[2 * slot..2 * slot + 2].fill(-1);
             continue;
         }
         let (r, c) = (r as usize, c as usize);
-        let src = &map.data[(r * map.cols + c) * d..(r * map.cols + c + 1) * d];
-        tokens[slot * d..(slot + 1) * d].copy_from_slice(src);
+        dst.copy_from_slice(&map.data[(r * map.cols + c) * d..(r * map.cols + c + 1) * d]);
         mask[slot] = 1.0;
         cells[2 * slot] = r as i64;
         cells[2 * slot + 1] = c as i64;
         valid += 1;
     }
+    // Slots past the offsets (none when the buffers are sized to them) stay empty.
+    tokens[offsets.len() * d..].fill(0.0);
+    mask[offsets.len()..].fill(0.0);
+    cells[2 * offsets.len()..].fill(-1);
     valid
 }
 

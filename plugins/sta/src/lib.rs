@@ -221,7 +221,8 @@ impl Sta {
         let t = self.history.len();
         let nt = self.cfg.tokens_per_step();
         let dv = self.view_dim.unwrap_or(0);
-        let step_tokens = out.alloc::<f32>("step_tokens", &[t, nt, dv])?;
+        // Written in full below (every step's tokens, or nothing when dv = 0).
+        let step_tokens = out.alloc_for_overwrite::<f32>("step_tokens", &[t, nt, dv])?;
         if dv > 0 {
             for (dst, s) in step_tokens.chunks_exact_mut(nt * dv).zip(&self.history) {
                 dst.copy_from_slice(&s.tokens);
@@ -237,7 +238,8 @@ impl Sta {
         );
         self.scratch_valid.resize(t * n, 0.0);
         self.scratch_cells.resize(t * n * 2, 0);
-        let tokens = out.alloc::<f32>("crop_tokens", &[t, n, d])?;
+        // `gather_crop` writes every slot of every step.
+        let tokens = out.alloc_for_overwrite::<f32>("crop_tokens", &[t, n, d])?;
         for (ti, &center) in self.scratch_centers.iter().enumerate() {
             gather_crop(
                 map,
