@@ -42,21 +42,8 @@ impl Tensor {
         }
     }
 
-    /// Makes this an f32 tensor of `shape` holding a copy of `data`, reusing its buffer: a
-    /// tensor refilled every step allocates only while it grows.
-    pub fn set_f32(&mut self, shape: &[usize], data: &[f32]) {
-        match &mut self.data {
-            TensorData::F32(v) => {
-                v.clear();
-                v.extend_from_slice(data);
-            }
-            other => *other = TensorData::F32(data.to_vec()),
-        }
-        self.shape.clear();
-        self.shape.extend_from_slice(shape);
-    }
-
-    /// [`Tensor::set_f32`] for i64 data.
+    /// Makes this an i64 tensor of `shape` holding `data`, reusing its buffer: a tensor refilled
+    /// every step allocates only while it grows.
     pub fn set_i64(&mut self, shape: &[usize], data: impl IntoIterator<Item = i64>) {
         match &mut self.data {
             TensorData::I64(v) => {
@@ -147,10 +134,50 @@ impl Tensor {
 }
 
 /// Checks one input against its declared spec; symbols must agree with other tensors' use of them.
+/// A graph input: an owned [`Tensor`], or f32 data borrowed from elsewhere (a plugin's outputs,
+/// which stay valid until the plugin's next call) so that it reaches ONNX Runtime without a copy.
+#[derive(Debug, Clone, Copy)]
+pub enum Input<'a> {
+    Tensor(&'a Tensor),
+    F32 { shape: &'a [usize], data: &'a [f32] },
+}
+
+impl Input<'_> {
+    fn dtype(&self) -> DType {
+        match self {
+            Input::Tensor(t) => t.dtype(),
+            Input::F32 { .. } => DType::Float32,
+        }
+    }
+
+    fn shape(&self) -> &[usize] {
+        match self {
+            Input::Tensor(t) => &t.shape,
+            Input::F32 { shape, .. } => shape,
+        }
+    }
+
+    fn len(&self) -> usize {
+        match self {
+            Input::Tensor(t) => t.len(),
+            Input::F32 { data, .. } => data.len(),
+        }
+    }
+
+    fn as_ort_view(&self) -> std::result::Result<SessionInputValue<'_>, ort::Error> {
+        match self {
+            Input::Tensor(t) => t.as_ort_view(),
+            Input::F32 { shape, data } => {
+                Ok(TensorRef::from_array_view((shape.to_vec(), *data))?.into())
+            }
+        }
+    }
+}
+
 fn check_input(
     role: &str,
     spec: &TensorSpec,
-    t: &Tensor,
+    t: &Input<'_>,
     symbols: &mut BTreeMap<String, usize>,
 ) -> Result<()> {
     let what = || format!("role {role}: input `{}`", spec.name);
@@ -161,23 +188,23 @@ fn check_input(
             found: format!("dtype {}", t.dtype()),
         });
     }
-    let expected_len: usize = t.shape.iter().product();
+    let expected_len: usize = t.shape().iter().product();
     if expected_len != t.len() {
         return Err(Error::InvalidInput {
             what: what(),
-            expected: format!("{expected_len} elements for shape {:?}", t.shape),
+            expected: format!("{expected_len} elements for shape {:?}", t.shape()),
             found: format!("{} elements", t.len()),
         });
     }
     let mismatch = || Error::InvalidInput {
         what: what(),
         expected: format!("shape {}", format_shape(&spec.shape)),
-        found: format!("shape {:?}", t.shape),
+        found: format!("shape {:?}", t.shape()),
     };
-    if t.shape.len() != spec.shape.len() {
+    if t.shape().len() != spec.shape.len() {
         return Err(mismatch());
     }
-    for (d, n) in spec.shape.iter().zip(&t.shape) {
+    for (d, n) in spec.shape.iter().zip(t.shape()) {
         match d {
             Dim::Fixed(f) if *f >= 0 && *f as usize != *n => return Err(mismatch()),
             Dim::Symbol(s) => {
@@ -186,7 +213,7 @@ fn check_input(
                         return Err(Error::InvalidInput {
                             what: what(),
                             expected: format!("dimension `{s}` = {prev} as in the other inputs"),
-                            found: format!("{n} (shape {:?})", t.shape),
+                            found: format!("{n} (shape {:?})", t.shape()),
                         });
                     }
                 }
@@ -201,6 +228,13 @@ impl LoadedGraph {
     /// Runs the graph. Every declared input must be given (by name) and match its declared dtype and
     /// shape; all declared outputs are returned by name.
     pub fn run(&self, inputs: &[(&str, &Tensor)]) -> Result<BTreeMap<String, Tensor>> {
+        let inputs: Vec<(&str, Input<'_>)> =
+            inputs.iter().map(|(n, t)| (*n, Input::Tensor(t))).collect();
+        self.run_inputs(&inputs)
+    }
+
+    /// [`LoadedGraph::run`] with inputs that may borrow their data.
+    pub fn run_inputs(&self, inputs: &[(&str, Input<'_>)]) -> Result<BTreeMap<String, Tensor>> {
         let mut symbols = BTreeMap::new();
         for spec in &self.spec.inputs {
             let Some((_, t)) = inputs.iter().find(|(n, _)| *n == spec.name) else {

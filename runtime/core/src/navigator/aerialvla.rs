@@ -8,7 +8,7 @@
 
 use std::time::Instant;
 
-use aeronav_plugin_host::{Dim, PluginInstance, TensorRef};
+use aeronav_plugin_host::{Dim, PluginInstance, Shape, TensorRef};
 use serde_json::json;
 
 use super::plugins::plugin_err;
@@ -20,7 +20,7 @@ use crate::dialogue::Dialogue;
 use crate::encoders::{TextEncoder, TextStates, VisionEncoder};
 use crate::error::{Error, Result};
 use crate::generate::{ChatMessage, GenerateParams, Generator, Sampling};
-use crate::tensor::Tensor;
+use crate::tensor::{Input, Tensor};
 use std::sync::Arc;
 
 /// What every AerialVLA episode of a navigator shares.
@@ -125,26 +125,6 @@ impl Shared {
     }
 }
 
-/// The sta graph's four inputs.
-struct StaInputs {
-    query: Tensor,
-    context: Tensor,
-    mask: Tensor,
-    step_index: Tensor,
-}
-
-impl Default for StaInputs {
-    fn default() -> StaInputs {
-        let empty = || Tensor::f32([0], Vec::new());
-        StaInputs {
-            query: empty(),
-            context: empty(),
-            mask: empty(),
-            step_index: Tensor::i64([0], Vec::new()),
-        }
-    }
-}
-
 /// The features of the current step, kept for the re-decision after ASK.
 struct StepFeatures {
     step: usize,
@@ -162,8 +142,9 @@ pub(crate) struct EpisodeState {
     sta: PluginInstance,
     pnaq: PluginInstance,
     packed: Vec<u8>,
-    /// The sta graph's inputs, refilled from the cropper's outputs every step.
-    sta_inputs: StaInputs,
+    /// The sta graph's `step_index`, refilled each step (its other inputs are the cropper's
+    /// outputs, borrowed).
+    sta_step_index: Tensor,
     features: Option<StepFeatures>,
     dialogue_cache: Option<(String, TextStates)>,
     last_progress: Option<f32>,
@@ -196,7 +177,7 @@ impl EpisodeState {
             sta: nav.plugins.instantiate("history_cropper", &json!({}))?,
             pnaq: nav.plugins.instantiate("decision", &pnaq_overrides)?,
             packed: Vec::new(),
-            sta_inputs: StaInputs::default(),
+            sta_step_index: Tensor::i64([0, 1], Vec::new()),
             features: None,
             dialogue_cache: None,
             last_progress: None,
@@ -272,18 +253,15 @@ impl EpisodeState {
         }
         let steps = qd[0];
         if steps > 0 {
-            let si = &mut self.sta_inputs;
-            si.query.set_f32(q_shape.dims(), q);
-            si.context.set_f32(c_shape.dims(), ctx);
-            si.mask.set_f32(m_shape.dims(), mask);
-            si.step_index.set_i64(
+            self.sta_step_index.set_i64(
                 &[steps, 1],
                 temporal.iter().map(|&i| i.clamp(0, sh.max_temporal_index)),
             );
         }
-        drop(out);
         timings.add("sta", t);
 
+        // The crops go to the sta graph straight from the plugin's outputs (a megabyte at a full
+        // history), which stay valid until its next call.
         let (history, history_mask) = match steps {
             0 => (
                 Tensor::f32([1, 1, d], vec![0.0; d]),
@@ -291,22 +269,20 @@ impl EpisodeState {
             ),
             _ => {
                 let t = Instant::now();
-                let si = &self.sta_inputs;
-                let mut out = sh.sta_graph.run(&[
-                    ("query", &si.query),
-                    ("context", &si.context),
-                    ("context_mask", &si.mask),
-                    ("step_index", &si.step_index),
+                let mut run = sh.sta_graph.run_inputs(&[
+                    ("query", borrowed(&q_shape, q)),
+                    ("context", borrowed(&c_shape, ctx)),
+                    ("context_mask", borrowed(&m_shape, mask)),
+                    ("step_index", Input::Tensor(&self.sta_step_index)),
                 ])?;
                 timings.add("sta_graph", t);
-                let h = out.remove("history").expect("declared output");
+                let mut h = run.remove("history").expect("declared output");
                 let n = h.len() / d;
-                (
-                    Tensor::f32([1, n, d], h.as_f32().unwrap_or_default().to_vec()),
-                    Tensor::f32([1, n], vec![1.0; n]),
-                )
+                h.shape = vec![1, n, d];
+                (h, Tensor::f32([1, n], vec![1.0; n]))
             }
         };
+        drop(out);
 
         // Dialogue states, recomputed only when the dialogue changed.
         let t = Instant::now();
@@ -439,14 +415,21 @@ impl EpisodeState {
 
         let t = Instant::now();
         let v = obs.view;
-        self.packed.clear();
-        for row in 0..v.height {
-            self.packed
-                .extend_from_slice(&v.data[row * v.stride..row * v.stride + v.width * 3]);
-        }
+        let row_bytes = v.width * 3;
+        // The plugin takes packed rows: a view with padded rows is repacked first.
+        let pixels = if v.stride == row_bytes {
+            &v.data[..v.height * row_bytes]
+        } else {
+            self.packed.clear();
+            for row in 0..v.height {
+                self.packed
+                    .extend_from_slice(&v.data[row * v.stride..row * v.stride + row_bytes]);
+            }
+            &self.packed[..]
+        };
         let pose = [obs.pose.x, obs.pose.y, obs.pose.z, obs.pose.yaw_deg];
         let e = |e| plugin_err("map_builder", e);
-        let view_ref = TensorRef::new("view", &[v.height, v.width, 3], &self.packed).map_err(e)?;
+        let view_ref = TensorRef::new("view", &[v.height, v.width, 3], pixels).map_err(e)?;
         let pose_ref = TensorRef::new("pose", &[4], &pose).map_err(e)?;
         let out = self.hstf.process(&[view_ref, pose_ref]).map_err(e)?;
         let (tile_shape, tiles) = out.array::<u8>("tiles").map_err(e)?;
@@ -506,7 +489,8 @@ impl EpisodeState {
         let (n_img, n_tok, d) = (encoded.shape[0], encoded.shape[1], encoded.shape[2]);
         let data = encoded.as_f32().unwrap_or_default();
         let (map_grid, [hg, wg, _]) = mosaic_feature_grid(data, n_tok, d, rows, cols)?;
-        let map_tokens = Tensor::f32([1, n_img * n_tok, d], data.to_vec());
+        let mut map_tokens = encoded;
+        map_tokens.shape = vec![1, n_img * n_tok, d];
         timings.add("glue_map", t);
         self.features = Some(StepFeatures {
             step,
@@ -673,6 +657,14 @@ fn view_grid(view_tokens: &Tensor, d: usize) -> Result<Vec<f32>> {
     let c = cells_per_side(n)?;
     let data = view_tokens.as_f32().unwrap_or_default();
     Ok(data[(n - c * c) * d..n * d].to_vec())
+}
+
+/// A plugin output as a graph input, without a copy.
+fn borrowed<'a>(shape: &'a Shape, data: &'a [f32]) -> Input<'a> {
+    Input::F32 {
+        shape: shape.dims(),
+        data,
+    }
 }
 
 #[cfg(test)]
