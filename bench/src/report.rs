@@ -54,6 +54,19 @@ pub struct PipelineResult {
     pub dump: PathBuf,
 }
 
+impl PipelineResult {
+    /// The step ratio that aeronav's graph time alone gives: its median step without the plugin
+    /// and glue share, over the reference's median step. The reference runs the same graphs with
+    /// the same session options, so no change to aeronav's own code can bring the ratio below this.
+    pub fn graph_floor(&self) -> Option<f64> {
+        let py = self.python.as_ref()?;
+        (py.median_total_ms > 0.0).then(|| {
+            (1.0 - self.aeronav.plugins_and_glue_share) * self.aeronav.median_total_ms
+                / py.median_total_ms
+        })
+    }
+}
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct HistorySeries {
     pub pipeline: PipelineKind,
@@ -209,6 +222,15 @@ impl Report {
                 opt(p.step_ratio, 2),
                 p.rejected_moves
             );
+            if let (Some(py), Some(floor)) = (&p.python, p.graph_floor()) {
+                let _ = writeln!(
+                    s,
+                    "The graphs are {:.1} % of aeronav's step: with plugins and glue at no cost, aeronav / Python would still be {floor:.2} (aeronav's graph time over the Python step, {:.1} / {:.1} ms).",
+                    100.0 * (1.0 - p.aeronav.plugins_and_glue_share),
+                    floor * py.median_total_ms,
+                    py.median_total_ms
+                );
+            }
             if let Some(par) = &p.parity {
                 let _ = writeln!(
                     s,
@@ -353,5 +375,40 @@ impl Report {
             );
         }
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::stats::StepTiming;
+
+    fn steps(graph_ms: f64, plugin_ms: f64) -> StepSummary {
+        let one = |step| StepTiming {
+            step,
+            stages: vec![("vision".into(), graph_ms), ("hstf".into(), plugin_ms)],
+            total_ms: graph_ms + plugin_ms,
+        };
+        StepSummary::of(&[one(0), one(1), one(2)]).expect("samples")
+    }
+
+    #[test]
+    fn graph_floor_is_aeronavs_graph_time_over_the_python_step() {
+        let mut p = PipelineResult {
+            pipeline: PipelineKind::CityNav,
+            episode: "e".into(),
+            world_steps: 3,
+            reps: 1,
+            rejected_moves: 0,
+            aeronav: steps(18.0, 2.0),
+            python: None,
+            step_ratio: None,
+            parity: None,
+            dump: PathBuf::new(),
+        };
+        assert_eq!(p.graph_floor(), None, "no reference, no floor");
+        p.python = Some(steps(19.0, 5.0));
+        let floor = p.graph_floor().expect("floor");
+        assert!((floor - 18.0 / 24.0).abs() < 1e-12, "{floor}");
     }
 }

@@ -102,6 +102,11 @@ fn rows(runs: &[Run]) -> Vec<Row> {
             pipeline(r, kind).and_then(|p| p.step_ratio)
         });
         add(
+            &format!("{k} step, aeronav's graphs alone / Python"),
+            2,
+            &|r| pipeline(r, kind).and_then(|p| p.graph_floor()),
+        );
+        add(
             &format!("{k} plugins + glue, aeronav (% of the step)"),
             1,
             &|r| pipeline(r, kind).map(|p| p.aeronav.plugins_and_glue_share * 100.0),
