@@ -27,6 +27,7 @@ fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
     let params = GenerateParams {
         max_tokens: 12,
         sampling: Sampling::Greedy,
+        reuse_prompt: false,
     };
     let tokenizer = default_bundle().join("decoder_tokenizer.json");
     let gguf = gguf();
@@ -93,6 +94,7 @@ fn seeded_sampling_is_reproducible_and_respects_the_budget() {
             top_p: 0.9,
             seed,
         },
+        reuse_prompt: false,
     };
     let prompt = "Drones are useful because";
     let a = generator.generate(prompt, &params(3)).unwrap();
@@ -100,4 +102,68 @@ fn seeded_sampling_is_reproducible_and_respects_the_budget() {
     assert_eq!(a.tokens, b.tokens);
     assert!(a.tokens.len() <= 6);
     assert!(a.stop_reason == StopReason::MaxTokens || a.stop_reason == StopReason::StopToken);
+}
+
+/// A follow-up prompt that repeats the last one's beginning reuses its keys and values, and
+/// generates what a full prefill of it generates.
+#[test]
+fn a_follow_up_prompt_reuses_the_shared_prefix_and_generates_the_same_tokens() {
+    let loaded = Bundle::open(default_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap();
+    let generator = Generator::new(&loaded).unwrap();
+    let reuse = GenerateParams {
+        max_tokens: 10,
+        sampling: Sampling::Greedy,
+        reuse_prompt: true,
+    };
+    let full = GenerateParams {
+        reuse_prompt: false,
+        ..reuse
+    };
+    let first = "Your task: fly to the red-roofed warehouse past the pond.\nConversation so far:\n";
+    let chat = |user: &str| {
+        generator
+            .chat_prompt(&[ChatMessage::new("user", user)])
+            .unwrap()
+    };
+    let follow_up = chat(&format!(
+        "{first}You: Where is the pond?\nCommander: North of the park.\nWrite one short question."
+    ));
+    let cold = generator.generate(&follow_up, &full).unwrap();
+    assert_eq!(cold.reused_prompt_tokens, 0);
+
+    let opening = generator.generate(&chat(first), &reuse).unwrap();
+    assert_eq!(opening.reused_prompt_tokens, 0, "nothing cached yet");
+    let warm = generator.generate(&follow_up, &reuse).unwrap();
+    let shared = generator.encode(&chat(first)).unwrap();
+    assert!(
+        warm.reused_prompt_tokens > 10 && warm.reused_prompt_tokens < shared.len(),
+        "reused {} of the {} tokens of the first prompt (its closing tokens differ)",
+        warm.reused_prompt_tokens,
+        shared.len()
+    );
+    assert_eq!(warm.prompt_tokens, cold.prompt_tokens);
+    assert_eq!(
+        warm.tokens, cold.tokens,
+        "{:?} vs {:?}",
+        warm.text, cold.text
+    );
+
+    let again = generator.generate(&follow_up, &reuse).unwrap();
+    assert_eq!(
+        again.reused_prompt_tokens,
+        again.prompt_tokens - 1,
+        "all but the last token"
+    );
+    assert_eq!(again.tokens, cold.tokens);
+    generator.clear_prompt_cache();
+    assert_eq!(
+        generator
+            .generate(&follow_up, &reuse)
+            .unwrap()
+            .reused_prompt_tokens,
+        0
+    );
 }

@@ -113,6 +113,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
                 top_p: 1.0,
                 seed: 1,
             },
+            reuse_prompt: false,
         };
         generator.generate(&prompt, &params)?;
         let mut prefill = Vec::new();

@@ -72,6 +72,7 @@ pub fn run(
         &GenerateParams {
             max_tokens: args.max_tokens,
             sampling,
+            reuse_prompt: false,
         },
     )?;
     println!("{}", out.text.trim());

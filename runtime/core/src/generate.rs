@@ -1,11 +1,13 @@
 //! Text generation with the bundle's decoder: tokenize, prefill the prompt once, then decode token by
 //! token feeding each step's key/value cache back in (the values stay inside ONNX Runtime; nothing is
 //! copied between steps). Greedy or seeded top-k / top-p sampling, stop tokens, a token budget, and
-//! the chat template shipped in the bundle.
+//! the chat template shipped in the bundle. On request the key/value cache of the last prompt is
+//! kept, so that a prompt starting with the same tokens (the next question of an episode repeats the
+//! template, the instruction and the dialogue so far) only prefills what is new.
 
 use std::borrow::Cow;
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
 use ort::session::SessionInputValue;
@@ -36,6 +38,11 @@ pub enum Sampling {
 pub struct GenerateParams {
     pub max_tokens: usize,
     pub sampling: Sampling,
+    /// Start from the keys and values of the last prompt generated with this set, as far as the
+    /// two prompts share their first tokens, and keep this prompt's for the next. The logits can
+    /// then differ from a full prefill's in the last bits (other kernel shapes), so the output is
+    /// reproducible only without it: off by default.
+    pub reuse_prompt: bool,
 }
 
 impl Default for GenerateParams {
@@ -43,6 +50,7 @@ impl Default for GenerateParams {
         GenerateParams {
             max_tokens: 64,
             sampling: Sampling::Greedy,
+            reuse_prompt: false,
         }
     }
 }
@@ -63,6 +71,8 @@ pub struct Generation {
     /// Prompt tokens dropped from the front because prompt + budget exceeded the context.
     pub truncated_tokens: usize,
     pub stop_reason: StopReason,
+    /// Prompt tokens whose keys and values came from the previous prompt's cache (not prefilled).
+    pub reused_prompt_tokens: usize,
     pub prefill_ms: f64,
     pub decode_ms: f64,
 }
@@ -93,6 +103,14 @@ pub struct Generator {
     head_dim: usize,
     has_position_ids: bool,
     stop_ids: Vec<u32>,
+    prompt_cache: Mutex<Option<PromptCache>>,
+}
+
+/// The keys and values of the last prompt after its prefill: per layer, key then value, each
+/// `[kv_heads, ids.len(), head_dim]` (batch 1).
+struct PromptCache {
+    ids: Vec<u32>,
+    kv: Vec<Vec<f32>>,
 }
 
 fn role_err(bundle: &LoadedBundle, message: String) -> Error {
@@ -185,7 +203,13 @@ impl Generator {
             kv_heads,
             head_dim,
             stop_ids,
+            prompt_cache: Mutex::new(None),
         })
+    }
+
+    /// Forgets the last prompt's keys and values: the next generation prefills its whole prompt.
+    pub fn clear_prompt_cache(&self) {
+        *self.prompt_cache.lock().unwrap_or_else(|p| p.into_inner()) = None;
     }
 
     pub fn tokenizer(&self) -> &Tokenizer {
@@ -276,10 +300,32 @@ impl Generator {
         };
         let mut session = self.graph.session.lock().unwrap_or_else(|p| p.into_inner());
         let t0 = Instant::now();
-        let input: Vec<i64> = prompt.iter().map(|&t| t as i64).collect();
-        let mut past = self.empty_past()?;
-        let (mut logits, presents) = self.step(&mut session, &input, 0, past)?;
-        past = presents;
+        let mut cache = self.prompt_cache.lock().unwrap_or_else(|p| p.into_inner());
+        if !params.reuse_prompt {
+            *cache = None;
+        }
+        // At least the last prompt token is run: its logits pick the first generated token.
+        let reused = cache.as_ref().map_or(0, |c| {
+            c.ids
+                .iter()
+                .zip(prompt)
+                .take_while(|(a, b)| a == b)
+                .count()
+                .min(prompt.len() - 1)
+        });
+        let past = match cache.as_ref() {
+            Some(c) if reused > 0 => self.cached_past(c, reused)?,
+            _ => self.empty_past()?,
+        };
+        let input: Vec<i64> = prompt[reused..].iter().map(|&t| t as i64).collect();
+        let (mut logits, mut past) = self.step(&mut session, &input, reused, past)?;
+        if params.reuse_prompt {
+            *cache = Some(PromptCache {
+                ids: prompt.to_vec(),
+                kv: self.copy_kv(&past, prompt.len())?,
+            });
+        }
+        drop(cache);
         let prefill_ms = t0.elapsed().as_secs_f64() * 1e3;
         let t1 = Instant::now();
         let mut tokens = Vec::new();
@@ -311,6 +357,7 @@ impl Generator {
             prompt_tokens: prompt.len(),
             truncated_tokens: truncated,
             stop_reason,
+            reused_prompt_tokens: reused,
             prefill_ms,
             decode_ms,
         })
@@ -332,6 +379,47 @@ impl Generator {
                 ))
                 .map(|t| t.into_dyn())
                 .map_err(|e| self.ort_err(e))
+            })
+            .collect()
+    }
+
+    /// The cache's keys and values of its first `len` positions, as decoder inputs.
+    fn cached_past(&self, cache: &PromptCache, len: usize) -> Result<Vec<DynValue>> {
+        let (heads, dim, cached) = (self.kv_heads, self.head_dim, cache.ids.len());
+        cache
+            .kv
+            .iter()
+            .map(|kv| {
+                let mut data = Vec::with_capacity(heads * len * dim);
+                for h in 0..heads {
+                    let at = h * cached * dim;
+                    data.extend_from_slice(&kv[at..at + len * dim]);
+                }
+                OrtTensor::from_array(([1usize, heads, len, dim], data))
+                    .map(|t| t.into_dyn())
+                    .map_err(|e| self.ort_err(e))
+            })
+            .collect()
+    }
+
+    /// A copy of the decoder's `present` values after `len` positions, checked against the
+    /// cache's layout.
+    fn copy_kv(&self, present: &[DynValue], len: usize) -> Result<Vec<Vec<f32>>> {
+        let expected = [1, self.kv_heads as i64, len as i64, self.head_dim as i64];
+        present
+            .iter()
+            .map(|v| {
+                let (shape, data) = v.try_extract_tensor::<f32>().map_err(|e| self.ort_err(e))?;
+                if shape[..] != expected {
+                    return Err(Error::Ort {
+                        context: format!("decoder ({})", self.graph.path.display()),
+                        message: format!(
+                            "a `present` value has shape {:?}, expected {expected:?}",
+                            &shape[..]
+                        ),
+                    });
+                }
+                Ok(data.to_vec())
             })
             .collect()
     }

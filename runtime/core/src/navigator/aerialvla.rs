@@ -538,6 +538,8 @@ impl EpisodeState {
             &GenerateParams {
                 max_tokens: sh.question_max_tokens,
                 sampling: Sampling::Greedy,
+                // The next question repeats this prompt up to the dialogue's new turns.
+                reuse_prompt: true,
             },
         )?;
         Ok(clean_question(&format!(
