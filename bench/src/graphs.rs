@@ -7,6 +7,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use aeronav_core::bundle::{Bundle, LoadOptions, LoadedBundle, LoadedGraph};
+use aeronav_core::dialogue::{Dialogue, Turn};
 use aeronav_core::generate::{ChatMessage, GenerateParams, Generator, Sampling, StopReason};
 use aeronav_core::image::{preprocess_into, ImageView};
 use aeronav_core::Tensor;
@@ -72,12 +73,30 @@ pub struct GenerationResult {
     pub reps: usize,
     pub weight_bytes: u64,
     pub text: String,
+    /// The episode's second question (the dialogue now has the first question and its answer):
+    /// its prompt tokens, its prefill from scratch, and its prefill reusing the first question's
+    /// keys and values (`reuse_prompt`, as the navigator asks), with the tokens that came from them.
+    /// Absent (0) in reports from before session 8.
+    #[serde(default)]
+    pub follow_up_prompt_tokens: usize,
+    #[serde(default)]
+    pub follow_up_prefill_ms: f64,
+    #[serde(default)]
+    pub follow_up_reused_prefill_ms: f64,
+    #[serde(default)]
+    pub follow_up_reused_tokens: usize,
 }
 
 /// The navigator's question prompt for a typical situation of `instruction`, as the AerialVLA
 /// pipeline fills it. The manifest's `question_prefix` is left out: started with it, the decoder
 /// ends its question after a few tokens, too few decode steps to time.
 pub fn question_prompt(bundle: &Bundle, instruction: &str) -> String {
+    question_prompt_after(bundle, &Dialogue::new(instruction))
+}
+
+/// [`question_prompt`] with the transcript of `dialogue` (its earlier questions and answers).
+pub fn question_prompt_after(bundle: &Bundle, dialogue: &Dialogue) -> String {
+    let instruction = &dialogue.instruction;
     let template = bundle
         .manifest
         .generation
@@ -86,7 +105,7 @@ pub fn question_prompt(bundle: &Bundle, instruction: &str) -> String {
         .unwrap_or_else(|| "Instruction: {instruction}\nDialogue so far:\n{dialogue}\nSituation: {situation}\nAsk the commander one short question about where to fly next.".into());
     template
         .replace("{instruction}", instruction.trim())
-        .replace("{dialogue}", &format!("Commander: {}", instruction.trim()))
+        .replace("{dialogue}", &dialogue.transcript())
         .replace(
             "{situation}",
             "step 4, altitude 90 m, heading 289 degrees, estimated progress 49%",
@@ -115,6 +134,7 @@ pub fn bench_generation(
     let params = GenerateParams {
         max_tokens,
         sampling: Sampling::Greedy,
+        reuse_prompt: false,
     };
     let mut last = generator.generate(&prompt, &params)?;
     let (mut prefill, mut decode, mut rate) = (Vec::new(), Vec::new(), Vec::new());
@@ -134,6 +154,33 @@ pub fn bench_generation(
         .tokens
         .len()
         .saturating_sub(usize::from(last.stop_reason != StopReason::StopToken));
+
+    let mut dialogue = Dialogue::new(instruction);
+    dialogue.turns.push(Turn {
+        question: "Where is the next destination?".into(),
+        answer: "Fly north past the pond, then turn left at the red-roofed warehouse.".into(),
+        step: 3,
+    });
+    let follow_up = generator.chat_prompt(&[ChatMessage::new(
+        "user",
+        &question_prompt_after(&loaded.bundle, &dialogue),
+    )])?;
+    let reuse = GenerateParams {
+        reuse_prompt: true,
+        ..params
+    };
+    let (mut cold, mut warm, mut reused) = (Vec::new(), Vec::new(), 0);
+    let mut follow_up_tokens = 0;
+    for _ in 0..reps.max(1) {
+        let c = generator.generate(&follow_up, &params)?;
+        cold.push(c.prefill_ms);
+        follow_up_tokens = c.prompt_tokens;
+        generator.generate(&prompt, &reuse)?;
+        let w = generator.generate(&follow_up, &reuse)?;
+        warm.push(w.prefill_ms);
+        reused = w.reused_prompt_tokens;
+    }
+    generator.clear_prompt_cache();
     Ok(GenerationResult {
         variant: variant.unwrap_or("fp32").to_string(),
         prompt_tokens: last.prompt_tokens,
@@ -145,6 +192,10 @@ pub fn bench_generation(
         reps: reps.max(1),
         weight_bytes: graph_bytes(bundle_dir, "decoder", variant)?,
         text: last.text,
+        follow_up_prompt_tokens: follow_up_tokens,
+        follow_up_prefill_ms: median(&cold).unwrap_or(0.0),
+        follow_up_reused_prefill_ms: median(&warm).unwrap_or(0.0),
+        follow_up_reused_tokens: reused,
     })
 }
 

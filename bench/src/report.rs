@@ -285,6 +285,32 @@ impl Report {
                     g.decode_tokens_per_s
                 );
             }
+            if self
+                .generation
+                .iter()
+                .any(|g| g.follow_up_prompt_tokens > 0)
+            {
+                let _ = writeln!(
+                    s,
+                    "\nThe second question of an episode (the first question and its answer added to the dialogue):\n"
+                );
+                let _ = writeln!(
+                    s,
+                    "| decoder | prompt tokens | prefill from scratch (ms) | prefill reusing the first prompt's cache (ms) | tokens reused |"
+                );
+                let _ = writeln!(s, "|---|---:|---:|---:|---:|");
+                for g in &self.generation {
+                    let _ = writeln!(
+                        s,
+                        "| {} | {} | {:.1} | {:.1} | {} |",
+                        g.variant,
+                        g.follow_up_prompt_tokens,
+                        g.follow_up_prefill_ms,
+                        g.follow_up_reused_prefill_ms,
+                        g.follow_up_reused_tokens
+                    );
+                }
+            }
         }
         if let Some(b) = &self.decoder_bound {
             let _ = writeln!(

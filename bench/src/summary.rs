@@ -172,6 +172,22 @@ fn rows(runs: &[Run]) -> Vec<Row> {
                 .find(|g| g.variant == variant)
                 .map(|g| g.decode_tokens_per_s)
         });
+        let follow_up = |r: &Report| {
+            r.generation
+                .iter()
+                .find(|g| g.variant == variant && g.follow_up_prompt_tokens > 0)
+                .cloned()
+        };
+        add(
+            &format!("{variant} decoder, second question's prefill from scratch (ms)"),
+            1,
+            &|r| follow_up(r).map(|g| g.follow_up_prefill_ms),
+        );
+        add(
+            &format!("{variant} decoder, second question's prefill reusing the first's (ms)"),
+            1,
+            &|r| follow_up(r).map(|g| g.follow_up_reused_prefill_ms),
+        );
     }
     add("memory bandwidth, 2 threads (GB/s)", 1, &|r| {
         r.decoder_bound.as_ref().map(|d| d.bandwidth_gb_per_s)
