@@ -17,13 +17,18 @@ fn gguf() -> String {
     p.display().to_string()
 }
 
-#[test]
-fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
+/// The default bundle's decoder (the manifest's fp32 graph).
+fn default_generator() -> Generator {
     let loaded = Bundle::open(default_bundle())
         .unwrap()
         .load(&LoadOptions::default())
         .unwrap();
-    let generator = Generator::new(&loaded).unwrap();
+    Generator::new(&loaded).unwrap()
+}
+
+#[test]
+fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
+    let generator = default_generator();
     let params = GenerateParams {
         max_tokens: 12,
         sampling: Sampling::Greedy,
@@ -81,11 +86,7 @@ fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
 
 #[test]
 fn seeded_sampling_is_reproducible_and_respects_the_budget() {
-    let loaded = Bundle::open(default_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
-    let generator = Generator::new(&loaded).unwrap();
+    let generator = default_generator();
     let params = |seed| GenerateParams {
         max_tokens: 6,
         sampling: Sampling::TopKTopP {
@@ -108,11 +109,7 @@ fn seeded_sampling_is_reproducible_and_respects_the_budget() {
 /// generates what a full prefill of it generates.
 #[test]
 fn a_follow_up_prompt_reuses_the_shared_prefix_and_generates_the_same_tokens() {
-    let loaded = Bundle::open(default_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
-    let generator = Generator::new(&loaded).unwrap();
+    let generator = default_generator();
     let reuse = GenerateParams {
         max_tokens: 10,
         sampling: Sampling::Greedy,
