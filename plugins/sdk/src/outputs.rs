@@ -114,9 +114,7 @@ impl Outputs {
         name: &str,
         shape: &[usize],
     ) -> Result<&mut [T], PluginError> {
-        let out = self.alloc_for_overwrite::<T>(name, shape)?;
-        out.fill(T::default());
-        Ok(out)
+        self.slot_buffer(name, shape, true)
     }
 
     /// [`Outputs::alloc`] without the zero fill, for an output the plugin then writes in full:
@@ -126,6 +124,17 @@ impl Outputs {
         &mut self,
         name: &str,
         shape: &[usize],
+    ) -> Result<&mut [T], PluginError> {
+        self.slot_buffer(name, shape, false)
+    }
+
+    /// The buffer of output `name`, resized to `shape`: all zeros with `zeroed`, otherwise the
+    /// elements it kept from an earlier call and zeros where it grew.
+    fn slot_buffer<T: OutputElement>(
+        &mut self,
+        name: &str,
+        shape: &[usize],
+        zeroed: bool,
     ) -> Result<&mut [T], PluginError> {
         let bug = |m: String| PluginError::failed(format!("plugin bug: output `{name}`: {m}"));
         if name.is_empty() || name.as_bytes().contains(&0) {
@@ -177,7 +186,11 @@ impl Outputs {
         }
         self.used += 1;
         let vec = T::vec_mut(&mut slot.buffer).expect("buffer type set above");
-        vec.truncate(count);
+        if zeroed {
+            vec.clear();
+        } else {
+            vec.truncate(count);
+        }
         vec.resize(count, T::default());
         Ok(vec.as_mut_slice())
     }
