@@ -175,7 +175,14 @@ pub fn bench_generation(
         let c = generator.generate(&follow_up, &params)?;
         cold.push(c.prefill_ms);
         follow_up_tokens = c.prompt_tokens;
-        generator.generate(&prompt, &reuse)?;
+        // The first question only fills the cache (kept after its prefill): one token is enough.
+        generator.generate(
+            &prompt,
+            &GenerateParams {
+                max_tokens: 1,
+                ..reuse
+            },
+        )?;
         let w = generator.generate(&follow_up, &reuse)?;
         warm.push(w.prefill_ms);
         reused = w.reused_prompt_tokens;

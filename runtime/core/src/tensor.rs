@@ -133,7 +133,6 @@ impl Tensor {
     }
 }
 
-/// Checks one input against its declared spec; symbols must agree with other tensors' use of them.
 /// A graph input: an owned [`Tensor`], or f32 data borrowed from elsewhere (a plugin's outputs,
 /// which stay valid until the plugin's next call) so that it reaches ONNX Runtime without a copy.
 #[derive(Debug, Clone, Copy)]
@@ -174,6 +173,7 @@ impl Input<'_> {
     }
 }
 
+/// Checks one input against its declared spec; symbols must agree with other tensors' use of them.
 fn check_input(
     role: &str,
     spec: &TensorSpec,
