@@ -377,38 +377,58 @@ impl PluginInstance {
 /// poisons every later attention score), so the host refuses them at the boundary, naming the
 /// tensor and the element.
 fn non_finite(v: &TensorView<'_>) -> Option<String> {
-    /// The first element that is NaN or infinite. Outputs are scanned on every call (a crop
-    /// tensor is megabytes), so blocks are checked branch-free, which vectorises, and only a bad
-    /// block is searched for the element.
-    fn first_bad<T: Copy + Into<f64>>(
-        data: &[T],
-        finite: impl Fn(T) -> bool,
-    ) -> Option<(usize, f64)> {
-        const BLOCK: usize = 512;
-        for (b, block) in data.chunks(BLOCK).enumerate() {
-            if !block.iter().fold(true, |ok, &x| ok & finite(x)) {
-                let (i, &x) = block.iter().enumerate().find(|(_, &x)| !finite(x))?;
-                return Some((b * BLOCK + i, x.into()));
-            }
-        }
-        None
-    }
-    let bad = match v.dtype {
-        DType::F32 => v
-            .as_slice::<f32>()
-            .ok()
-            .and_then(|d| first_bad(d, f32::is_finite)),
-        DType::F64 => v
-            .as_slice::<f64>()
-            .ok()
-            .and_then(|d| first_bad(d, f64::is_finite)),
+    let (index, value) = match v.dtype {
+        DType::F32 => v.as_slice::<f32>().ok().and_then(first_non_finite_f32),
+        DType::F64 => v.as_slice::<f64>().ok().and_then(|d| {
+            let i = d.iter().position(|x| !x.is_finite())?;
+            Some((i, d[i]))
+        }),
         _ => None,
     }?;
-    let (index, value) = bad;
     Some(format!(
         "element {index} of {} is {value}; plugin outputs must be finite",
         v.describe()
     ))
+}
+
+/// The first f32 that is NaN or infinite. f32 outputs are scanned on every call (a crop tensor is
+/// a megabyte), so blocks are checked branch-free, which vectorises, and only a bad block is
+/// searched for the element. (f64 outputs are transforms and poses: a few elements.)
+fn first_non_finite_f32(data: &[f32]) -> Option<(usize, f64)> {
+    const BLOCK: usize = 4096;
+    for (b, block) in data.chunks(BLOCK).enumerate() {
+        if !all_finite_f32(block) {
+            let i = block.iter().position(|x| !x.is_finite())?;
+            return Some((b * BLOCK + i, block[i].into()));
+        }
+    }
+    None
+}
+
+fn all_finite_f32(block: &[f32]) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 is present.
+        return unsafe { all_finite_f32_avx2(block) };
+    }
+    all_finite_f32_portable(block)
+}
+
+/// The same loop compiled for AVX2: eight floats per instruction instead of SSE2's four.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn all_finite_f32_avx2(block: &[f32]) -> bool {
+    all_finite_f32_portable(block)
+}
+
+/// A float is NaN or infinite exactly when all its exponent bits are set.
+#[inline(always)]
+fn all_finite_f32_portable(block: &[f32]) -> bool {
+    const EXPONENT: u32 = 0x7f80_0000;
+    let bad = block.iter().fold(0u32, |bad, x| {
+        bad | u32::from(x.to_bits() & EXPONENT == EXPONENT)
+    });
+    bad == 0
 }
 
 impl Drop for PluginInstance {
@@ -416,5 +436,48 @@ impl Drop for PluginInstance {
         // SAFETY: the handle came from create and is destroyed exactly once; the library is kept
         // loaded by `self.lib` until after this returns.
         unsafe { (self.lib.fns.destroy)(self.handle.as_ptr()) };
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every kind of non-finite value is found wherever it sits (the first block, a later one,
+    /// the short last block), and no finite value is taken for one.
+    #[test]
+    fn the_first_non_finite_f32_is_found_in_any_block() {
+        let finite = [
+            0.0,
+            -0.0,
+            f32::MIN_POSITIVE / 2.0,
+            f32::MAX,
+            f32::MIN,
+            1.5e-40,
+        ];
+        let mut data: Vec<f32> = (0..10_000).map(|i| finite[i % finite.len()]).collect();
+        assert_eq!(first_non_finite_f32(&data), None);
+        assert!(all_finite_f32_portable(&data));
+        for (at, bad) in [
+            (0, f32::NAN),
+            (4095, f32::INFINITY),
+            (4096, f32::NEG_INFINITY),
+            (9_999, -f32::NAN),
+        ] {
+            let kept = data[at];
+            data[at] = bad;
+            let later = (at + 1..data.len()).find(|i| i % 7 == 3);
+            if let Some(l) = later {
+                data[l] = f32::NAN;
+            }
+            let (index, value) = first_non_finite_f32(&data).expect("found");
+            assert_eq!(index, at, "{bad} at {at}");
+            assert_eq!(value.is_nan(), bad.is_nan());
+            assert!(!all_finite_f32_portable(&data));
+            data[at] = kept;
+            if let Some(l) = later {
+                data[l] = finite[l % finite.len()];
+            }
+        }
     }
 }
