@@ -266,6 +266,21 @@ impl GlobalMap {
         let row_lo = (v_lo.floor() as i64) - 1;
         let row_hi = (v_hi.ceil() as i64) + 1;
 
+        // Every line the loop below reads or writes, requested up front: the view is read along
+        // the footprint's rotated rows, which the hardware's stream detection does not follow.
+        crate::raster::prefetch(view.data, 0..view.data.len());
+        let (c0, c1) = (
+            col_lo.clamp(0, n as i64) as usize,
+            (col_hi + 1).clamp(0, n as i64) as usize,
+        );
+        if c0 < c1 {
+            for row in row_lo.clamp(0, n as i64) as usize..(row_hi + 1).clamp(0, n as i64) as usize
+            {
+                crate::raster::prefetch(&self.rgb, 3 * (row * n + c0)..3 * (row * n + c1));
+                crate::raster::prefetch(&self.explored, row * n + c0..row * n + c1);
+            }
+        }
+
         let mut stats = PasteStats::default();
         let (mut r_min, mut r_max, mut c_min, mut c_max) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
         let (wf, hf) = (w as f64, h as f64);

@@ -141,7 +141,16 @@ pub fn blend(a: [u8; 3], b: [u8; 3], c: [u8; 3], d: [u8; 3], wx: u32, wy: u32) -
 pub struct ColumnTaps {
     off: Vec<usize>,
     weights: Vec<[i16; 8]>,
+    /// Per group of [`GROUP`] output pixels, where each byte of their (first, second) pairs sits
+    /// in the [`WINDOW`] source bytes from the group's first offset; `None` when the group's
+    /// sources span more than that (shrinking by more than about 2).
+    groups: Vec<Option<[u8; 64]>>,
 }
+
+/// Output pixels mixed by one AVX-512 instruction (4 pixels × 4 pairs of 16-bit values).
+const GROUP: usize = 4;
+/// Source bytes one AVX-512 group reads.
+const WINDOW: usize = 32;
 
 /// Values per output pixel in a row mixed along x: R, G, B and one unused slot, so that two pixels
 /// fill one 256-bit vector.
@@ -158,6 +167,12 @@ impl ColumnTaps {
             c.weights
                 .push([first, second, first, second, first, second, 0, 0]);
         }
+        c.groups = c
+            .off
+            .chunks_exact(GROUP)
+            .zip(c.weights.chunks_exact(GROUP))
+            .map(|(off, weights)| group_layout(off, weights))
+            .collect();
         c
     }
 
@@ -173,6 +188,12 @@ impl ColumnTaps {
     /// First-axis mix of one source row at every output pixel, [`SLOTS`] values each. `line`
     /// starts at the row's first pixel and may run past the row (into the rest of the buffer).
     fn horizontal(&self, line: &[u8], out: &mut [i32]) {
+        #[cfg(target_arch = "x86_64")]
+        if simd::avx512_vbmi() {
+            // SAFETY: AVX-512 F, BW and VBMI (and so AVX2) are present.
+            unsafe { simd::horizontal_groups(self, line, out) };
+            return;
+        }
         #[cfg(target_arch = "x86_64")]
         if simd::avx2() {
             // SAFETY: AVX2 is present.
@@ -200,6 +221,27 @@ impl ColumnTaps {
     }
 }
 
+/// The byte of the group's source window behind each byte of its pixels' pairs: pixel q's channel
+/// k pair is (first, second) at bytes `16q + 4k` and `16q + 4k + 2`, each the low byte of a 16-bit
+/// value (the high bytes and the fourth pair are zeroed by the permute's mask). A second pixel
+/// with weight 0 is read as the first, so a clamped tap reads nothing past its pixel.
+fn group_layout(off: &[usize], weights: &[[i16; 8]]) -> Option<[u8; 64]> {
+    let base = off[0];
+    let mut idx = [0u8; 64];
+    for (q, (&o, w)) in off.iter().zip(weights).enumerate() {
+        let next = if w[1] == 0 { 0 } else { 3 };
+        for k in 0..3 {
+            let (a, b) = (o - base + k, o - base + next + k);
+            if b >= WINDOW {
+                return None;
+            }
+            idx[16 * q + 4 * k] = a as u8;
+            idx[16 * q + 4 * k + 2] = b as u8;
+        }
+    }
+    Some(idx)
+}
+
 /// Second-axis mix of a whole row (`SLOTS` values per pixel in, 3 bytes out), from pixel `from`.
 fn finish_row(top: &[i32], bottom: &[i32], w: u32, out: &mut [u8], from: usize) {
     for ((dst, t), b) in out[3 * from..]
@@ -217,8 +259,10 @@ fn finish_row(top: &[i32], bottom: &[i32], w: u32, out: &mut [u8], from: usize) 
 pub(crate) mod simd {
     //! The same integer arithmetic with AVX2. First axis: each output pixel's two source pixels
     //! come from one 8-byte read, are spread into 16-bit (first, second) pairs per channel by a
-    //! byte shuffle and mixed by one multiply-add of pairs, two pixels per vector. Second axis:
-    //! eight pixels at a time, narrowed back to bytes and repacked from 4 to 3 bytes per pixel.
+    //! byte shuffle and mixed by one multiply-add of pairs, two pixels per vector. Where AVX-512
+    //! VBMI is present, four pixels whose sources lie within 32 bytes take one read and one byte
+    //! permute instead (half the instructions per pixel). Second axis: eight pixels at a time,
+    //! narrowed back to bytes and repacked from 4 to 3 bytes per pixel.
     use super::{finish_row, ColumnTaps, ROUND, SLOTS, WEIGHT_BITS};
     use std::arch::x86_64::*;
 
@@ -227,10 +271,64 @@ pub(crate) mod simd {
         std::is_x86_feature_detected!("avx2")
     }
 
+    /// Whether the AVX-512 byte-permute path of the first axis may run.
+    pub(crate) fn avx512_vbmi() -> bool {
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512bw")
+            && std::is_x86_feature_detected!("avx512vbmi")
+            && avx2()
+    }
+
+    /// The first axis four output pixels at a time: one 32-byte read holds every source byte of
+    /// the group, one byte permute places them as the group's (first, second) pairs, and one
+    /// multiply-add of pairs mixes the four pixels. Groups whose sources do not fit the window,
+    /// or whose read would pass the end of `line`, and the tail go to the AVX2 path.
+    ///
+    /// # Safety
+    /// AVX-512 F, BW and VBMI and AVX2 must be present.
+    #[target_feature(enable = "avx2,avx512f,avx512bw,avx512vbmi")]
+    pub(super) unsafe fn horizontal_groups(taps: &ColumnTaps, line: &[u8], out: &mut [i32]) {
+        use super::{GROUP, WINDOW};
+        let n = taps.len().min(out.len() / SLOTS);
+        // Low bytes of the first three pairs of each pixel: 0b0000_0101_0101_0101 per 16 bytes.
+        const LOW_BYTES: u64 = 0x0555_0555_0555_0555;
+        let mut p = 0;
+        while p + GROUP <= n {
+            let o = taps.off[p];
+            let Some(idx) = &taps.groups[p / GROUP] else {
+                break;
+            };
+            if o + WINDOW > line.len() {
+                break;
+            }
+            // SAFETY: the 32-byte read is inside `line` (checked above); the weights of pixels
+            // p .. p + 4 are 64 contiguous bytes; 4 · SLOTS values from SLOTS · p are in `out`
+            // (p + 4 ≤ n).
+            let window =
+                _mm512_zextsi256_si512(_mm256_loadu_si256(line.as_ptr().add(o) as *const __m256i));
+            let index = _mm512_loadu_si512(idx.as_ptr() as *const __m512i);
+            let pairs = _mm512_maskz_permutexvar_epi8(LOW_BYTES, index, window);
+            let w = _mm512_loadu_si512(taps.weights.as_ptr().add(p) as *const __m512i);
+            let mixed = _mm512_madd_epi16(pairs, w);
+            _mm512_storeu_si512(out.as_mut_ptr().add(SLOTS * p) as *mut __m512i, mixed);
+            p += GROUP;
+        }
+        horizontal_from(taps, line, out, p);
+    }
+
     /// # Safety
     /// AVX2 must be present.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn horizontal(taps: &ColumnTaps, line: &[u8], out: &mut [i32]) {
+        horizontal_from(taps, line, out, 0)
+    }
+
+    /// [`horizontal`] from output pixel `from` on.
+    ///
+    /// # Safety
+    /// AVX2 must be present.
+    #[target_feature(enable = "avx2")]
+    unsafe fn horizontal_from(taps: &ColumnTaps, line: &[u8], out: &mut [i32], from: usize) {
         let n = taps.len().min(out.len() / SLOTS);
         // Bytes R G B R' G' B' of a pixel and the next → (R, R'), (G, G'), (B, B'), (0, 0).
         #[rustfmt::skip]
@@ -238,7 +336,7 @@ pub(crate) mod simd {
             0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, -1, -1, -1, -1,
             0, -1, 3, -1, 1, -1, 4, -1, 2, -1, 5, -1, -1, -1, -1, -1,
         );
-        let mut p = 0;
+        let mut p = from;
         while p + 2 <= n {
             let (o0, o1) = (taps.off[p], taps.off[p + 1]);
             if o0.max(o1) + 8 > line.len() {
@@ -347,27 +445,13 @@ impl<'a> RowRenderer<'a> {
     /// already), so that they arrive while the current row is rendered: the canvas is far larger
     /// than the caches and each output row reads new source rows.
     pub fn prefetch(&self, row: Tap) {
-        #[cfg(target_arch = "x86_64")]
-        {
-            let (Some(&first), Some(&last)) = (self.cols.off.first(), self.cols.off.last()) else {
-                return;
-            };
-            for r in [row.i0, row.i1] {
-                if self.rows.contains(&Some(r)) {
-                    continue;
-                }
+        let (Some(&first), Some(&last)) = (self.cols.off.first(), self.cols.off.last()) else {
+            return;
+        };
+        for r in [row.i0, row.i1] {
+            if !self.rows.contains(&Some(r)) {
                 let base = 3 * ((self.src.row0 + r) * self.src.stride + self.src.col0);
-                let end = (base + last + 6).min(self.src.data.len());
-                let mut at = base + first;
-                while at < end {
-                    // SAFETY: a prefetch is only a hint and never faults; `at` is inside `data`.
-                    unsafe {
-                        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
-                            self.src.data.as_ptr().add(at) as *const i8,
-                        )
-                    };
-                    at += 64;
-                }
+                prefetch(self.src.data, base + first..base + last + 6);
             }
         }
     }
@@ -389,6 +473,29 @@ impl<'a> RowRenderer<'a> {
         }
         finish_row(top, bottom, row.w, out, 0);
     }
+}
+
+/// Asks the CPU to start loading the cache lines of `data[range]` (clamped to `data`), so that
+/// they arrive while other work runs. Between two steps the graphs evict every plugin buffer from
+/// the caches, and a read that waits for memory costs as much as a hundred pixels' arithmetic.
+#[inline]
+pub fn prefetch(data: &[u8], range: std::ops::Range<usize>) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let end = range.end.min(data.len());
+        let mut at = range.start;
+        while at < end {
+            // SAFETY: a prefetch is only a hint and never faults; `at` is inside `data`.
+            unsafe {
+                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                    data.as_ptr().add(at) as *const i8,
+                )
+            };
+            at += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (data, range);
 }
 
 /// A rectangle inside a larger RGB8 buffer of `stride` pixels per row. Sampling outside the
@@ -476,8 +583,23 @@ mod tests {
         if !simd::avx2() {
             return;
         }
-        for (src_w, out_w) in [(1, 1), (5, 3), (37, 16), (300, 224), (90, 448), (448, 448)] {
-            let line: Vec<u8> = (0..src_w * 3).map(|i| (i * 89 % 256) as u8).collect();
+        let sizes = [
+            (1, 1),
+            (5, 3),
+            (37, 16),
+            (300, 224),
+            (90, 448),
+            (448, 448),
+            (261, 224),
+            (783, 672),
+            (783, 224),
+            (500, 224),
+        ];
+        // Rows that end the buffer, and rows followed by more of it (the reads may pass the row).
+        for ((src_w, out_w), spare) in sizes.into_iter().flat_map(|s| [(s, 0), (s, 40)]) {
+            let line: Vec<u8> = (0..src_w * 3 + spare)
+                .map(|i| (i * 89 % 256) as u8)
+                .collect();
             let taps = ColumnTaps::new((0..out_w).map(|c| {
                 let u = (c as f64 + 0.5) * src_w as f64 / out_w as f64;
                 Tap::new(u, src_w, Filter::Bilinear)
@@ -487,6 +609,18 @@ mod tests {
             unsafe { simd::horizontal(&taps, &line, &mut fast) };
             taps.horizontal_scalar(&line, &mut portable, 0);
             assert_eq!(fast, portable, "first axis, {src_w} → {out_w}");
+            if 2 * src_w <= 5 * out_w {
+                assert!(
+                    taps.groups.iter().all(Option::is_some),
+                    "shrinking {src_w} → {out_w} fits every group's window"
+                );
+            }
+            if simd::avx512_vbmi() {
+                let mut groups = vec![-3; SLOTS * out_w];
+                // SAFETY: AVX-512 F, BW, VBMI and AVX2 are present.
+                unsafe { simd::horizontal_groups(&taps, &line, &mut groups) };
+                assert_eq!(groups, portable, "first axis in groups, {src_w} → {out_w}");
+            }
             let bottom: Vec<i32> = portable.iter().rev().copied().collect();
             for w in [0, 1, 700, WEIGHT_ONE - 1, WEIGHT_ONE] {
                 let (mut a, mut b) = (vec![1u8; 3 * out_w], vec![2u8; 3 * out_w]);
