@@ -3,7 +3,10 @@
 //! Medians of repeated runs (each run replays the history from a reset, untimed), plain
 //! `std::time::Instant`, after a warm-up run.
 //!
-//! `cargo run --release -p aeronav-bench --bin plugin_steps [-- --reps N] [--json FILE]`
+//! `cargo run --release -p aeronav-bench --bin plugin_steps [-- --reps N] [--cold] [--json FILE]`
+//!
+//! With `--cold`, a 64 MiB buffer is written before each timed call, so the plugin finds its
+//! buffers out of the caches, as it does inside a step, where the graphs run between two calls.
 //!
 //! The plugin libraries are looked for next to this binary, in its `deps/` directory (where cargo
 //! builds them), then in `AERONAV_PLUGIN_PATH`.
@@ -52,19 +55,37 @@ struct Row {
     min: Duration,
 }
 
+/// How the timed calls are made.
+#[derive(Clone, Copy)]
+struct Timing {
+    reps: usize,
+    cold: bool,
+}
+
+/// Writes one byte of every cache line of a buffer far larger than the caches.
+fn evict_caches(scratch: &mut [u8]) {
+    for line in scratch.chunks_mut(64) {
+        line[0] = line[0].wrapping_add(1);
+    }
+    std::hint::black_box(scratch);
+}
+
 /// Times the call made after `history` earlier calls, `reps` times (plus one warm-up).
 fn time_step(
     inst: &mut PluginInstance,
     history: usize,
-    reps: usize,
+    timing: Timing,
     mut step: impl FnMut(&mut PluginInstance, usize),
 ) -> (Duration, Duration) {
+    let reps = timing.reps;
+    let mut scratch = vec![0u8; if timing.cold { 64 << 20 } else { 0 }];
     let mut samples = Vec::with_capacity(reps);
     for rep in 0..=reps {
         inst.reset().expect("reset");
         for k in 0..history {
             step(inst, k);
         }
+        evict_caches(&mut scratch);
         let t0 = Instant::now();
         step(inst, history);
         let dt = t0.elapsed();
@@ -76,7 +97,7 @@ fn time_step(
     (median(samples), min)
 }
 
-fn bench_hstf(sp: &PluginSearchPath, reps: usize, rows: &mut Vec<Row>) {
+fn bench_hstf(sp: &PluginSearchPath, timing: Timing, rows: &mut Vec<Row>) {
     let view: Vec<u8> = (0..224 * 224 * 3).map(|i| (i * 7 % 251) as u8).collect();
     let settings = [
         (
@@ -104,7 +125,7 @@ fn bench_hstf(sp: &PluginSearchPath, reps: usize, rows: &mut Vec<Row>) {
         };
         let mut inst = sp.load(&spec).unwrap_or_else(|e| panic!("{e}"));
         for &h in &HISTORY {
-            let (median, min) = time_step(&mut inst, h, reps, |inst, k| {
+            let (median, min) = time_step(&mut inst, h, timing, |inst, k| {
                 let p = pose(k, 100.0);
                 let inputs = [
                     TensorRef::new("view", &[224, 224, 3], &view).unwrap(),
@@ -123,7 +144,7 @@ fn bench_hstf(sp: &PluginSearchPath, reps: usize, rows: &mut Vec<Row>) {
     }
 }
 
-fn bench_sta(sp: &PluginSearchPath, reps: usize, rows: &mut Vec<Row>) {
+fn bench_sta(sp: &PluginSearchPath, timing: Timing, rows: &mut Vec<Row>) {
     for d in [384usize, 1280] {
         let spec = PluginSpec {
             config: json!({"radii": [1, 2, 3], "pool_grid": [2, 2], "max_history": 128}),
@@ -135,7 +156,7 @@ fn bench_sta(sp: &PluginSearchPath, reps: usize, rows: &mut Vec<Row>) {
         let view: Vec<f32> = (0..7 * 7 * d).map(|i| (i % 89) as f32 * 0.01).collect();
         let grid_from_world = [14.0 / 800.0, 0.0, 7.0, 0.0, -14.0 / 800.0, 7.0];
         for &h in &HISTORY {
-            let (median, min) = time_step(&mut inst, h, reps, |inst, k| {
+            let (median, min) = time_step(&mut inst, h, timing, |inst, k| {
                 let p = pose(k, 100.0);
                 let xy = [p[0], p[1]];
                 let inputs = [
@@ -161,6 +182,7 @@ fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mut reps = 15usize;
     let mut json_out: Option<String> = None;
+    let mut cold = false;
     let mut i = 1;
     while i < args.len() {
         match args[i].as_str() {
@@ -175,13 +197,17 @@ fn main() {
                     });
                 i += 2;
             }
+            "--cold" => {
+                cold = true;
+                i += 1;
+            }
             "--json" => {
                 json_out = args.get(i + 1).cloned();
                 i += 2;
             }
             other => {
                 eprintln!(
-                    "unknown argument `{other}`; usage: plugin_steps [--reps N] [--json FILE]"
+                    "unknown argument `{other}`; usage: plugin_steps [--reps N] [--cold] [--json FILE]"
                 );
                 std::process::exit(2);
             }
@@ -189,11 +215,17 @@ fn main() {
     }
     let sp = search_path();
     let mut rows = Vec::new();
-    bench_hstf(&sp, reps, &mut rows);
-    bench_sta(&sp, reps, &mut rows);
+    let timing = Timing { reps, cold };
+    bench_hstf(&sp, timing, &mut rows);
+    bench_sta(&sp, timing, &mut rows);
 
     let threads = std::thread::available_parallelism().map_or(0, |n| n.get());
-    println!("plugin per-step cost through the C ABI; median and min of {reps} runs; {threads} hardware threads\n");
+    let caches = if cold {
+        "caches evicted before each timed call"
+    } else {
+        "warm caches"
+    };
+    println!("plugin per-step cost through the C ABI; median and min of {reps} runs; {caches}; {threads} hardware threads\n");
     println!("| plugin | setting | history (steps) | median µs | min µs | median / history 1 |");
     println!("|---|---|---:|---:|---:|---:|");
     for row in &rows {
@@ -219,8 +251,8 @@ fn main() {
                        "median_us": r.median.as_secs_f64() * 1e6, "min_us": r.min.as_secs_f64() * 1e6})
             })
             .collect();
-        let text =
-            serde_json::to_string_pretty(&json!({"reps": reps, "rows": list})).expect("json");
+        let text = serde_json::to_string_pretty(&json!({"reps": reps, "cold": cold, "rows": list}))
+            .expect("json");
         std::fs::write(&path, text).unwrap_or_else(|e| {
             eprintln!("cannot write {path}: {e}");
             std::process::exit(1)
