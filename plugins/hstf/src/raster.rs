@@ -189,8 +189,8 @@ impl ColumnTaps {
     /// starts at the row's first pixel and may run past the row (into the rest of the buffer).
     fn horizontal(&self, line: &[u8], out: &mut [i32]) {
         #[cfg(target_arch = "x86_64")]
-        if simd::avx512_vbmi() {
-            // SAFETY: AVX-512 F, BW and VBMI (and so AVX2) are present.
+        if simd::avx512() {
+            // SAFETY: AVX-512 F, BW, VBMI and VBMI2 and AVX2 are present.
             unsafe { simd::horizontal_groups(self, line, out) };
             return;
         }
@@ -271,11 +271,12 @@ pub(crate) mod simd {
         std::is_x86_feature_detected!("avx2")
     }
 
-    /// Whether the AVX-512 byte-permute path of the first axis may run.
-    pub(crate) fn avx512_vbmi() -> bool {
+    /// Whether the AVX-512 paths may run (byte permute and byte compress: VBMI and VBMI2).
+    pub(crate) fn avx512() -> bool {
         std::is_x86_feature_detected!("avx512f")
             && std::is_x86_feature_detected!("avx512bw")
             && std::is_x86_feature_detected!("avx512vbmi")
+            && std::is_x86_feature_detected!("avx512vbmi2")
             && avx2()
     }
 
@@ -359,6 +360,57 @@ pub(crate) mod simd {
     /// AVX2 must be present.
     #[target_feature(enable = "avx2")]
     pub(super) unsafe fn finish(top: &[i32], bottom: &[i32], w: u32, out: &mut [u8]) {
+        finish_from(top, bottom, w, out, 0)
+    }
+
+    /// The second axis sixteen pixels at a time: each vector of four pixels is mixed and
+    /// narrowed to bytes with saturation (the values are at most 255, as in the AVX2 path), and
+    /// one byte compress drops every fourth byte. The tail goes to the AVX2 path.
+    ///
+    /// # Safety
+    /// AVX-512 F, BW and VBMI2 and AVX2 must be present.
+    #[target_feature(enable = "avx2,avx512f,avx512bw,avx512vbmi2")]
+    pub(super) unsafe fn finish_groups(top: &[i32], bottom: &[i32], w: u32, out: &mut [u8]) {
+        let n = (out.len() / 3)
+            .min(top.len() / SLOTS)
+            .min(bottom.len() / SLOTS);
+        let weight = _mm512_set1_epi32(w as i32);
+        let round = _mm512_set1_epi32(ROUND as i32);
+        // R, G, B of each pixel, not its fourth byte.
+        const RGB_BYTES: u64 = 0x7777_7777_7777_7777;
+        const STORED: u64 = (1 << 48) - 1;
+        let mut p = 0;
+        while p + 16 <= n && 3 * p + 48 <= out.len() {
+            let mut bytes = [_mm_setzero_si128(); 4];
+            for (q, b4) in bytes.iter_mut().enumerate() {
+                let at = SLOTS * (p + 4 * q);
+                // SAFETY: pixels p .. p + 16 are inside `top` and `bottom` (n above).
+                let t = _mm512_loadu_si512(top.as_ptr().add(at) as *const __m512i);
+                let b = _mm512_loadu_si512(bottom.as_ptr().add(at) as *const __m512i);
+                let mix = _mm512_add_epi32(
+                    _mm512_slli_epi32::<{ WEIGHT_BITS }>(t),
+                    _mm512_mullo_epi32(_mm512_sub_epi32(b, t), weight),
+                );
+                let v = _mm512_srli_epi32::<{ 2 * WEIGHT_BITS }>(_mm512_add_epi32(mix, round));
+                *b4 = _mm512_cvtusepi32_epi8(v);
+            }
+            let low = _mm256_set_m128i(bytes[1], bytes[0]);
+            let high = _mm256_set_m128i(bytes[3], bytes[2]);
+            let all = _mm512_inserti64x4::<1>(_mm512_castsi256_si512(low), high);
+            let rgb = _mm512_maskz_compress_epi8(RGB_BYTES, all);
+            // SAFETY: the masked store writes the 48 bytes from 3p, inside `out` (loop condition).
+            _mm512_mask_storeu_epi8(out.as_mut_ptr().add(3 * p) as *mut i8, STORED, rgb);
+            p += 16;
+        }
+        finish_from(top, bottom, w, out, p);
+    }
+
+    /// [`finish`] from pixel `from` on.
+    ///
+    /// # Safety
+    /// AVX2 must be present.
+    #[target_feature(enable = "avx2")]
+    unsafe fn finish_from(top: &[i32], bottom: &[i32], w: u32, out: &mut [u8], from: usize) {
         let n = (out.len() / 3)
             .min(top.len() / SLOTS)
             .min(bottom.len() / SLOTS);
@@ -371,7 +423,7 @@ pub(crate) mod simd {
             0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
             0, 1, 2, 4, 5, 6, 8, 9, 10, 12, 13, 14, -1, -1, -1, -1,
         );
-        let mut p = 0;
+        let mut p = from;
         // Each lane is stored as 16 bytes of which the last 4 are overwritten later: the second
         // store ends 4 bytes past this iteration's 24.
         while p + 8 <= n && 3 * p + 28 <= out.len() {
@@ -465,6 +517,12 @@ impl<'a> RowRenderer<'a> {
             self.slot(row.i1, Some(s0))
         };
         let (top, bottom) = (&self.mixed[s0], &self.mixed[s1]);
+        #[cfg(target_arch = "x86_64")]
+        if simd::avx512() {
+            // SAFETY: AVX-512 F, BW, VBMI and VBMI2 and AVX2 are present.
+            unsafe { simd::finish_groups(top, bottom, row.w, out) };
+            return;
+        }
         #[cfg(target_arch = "x86_64")]
         if simd::avx2() {
             // SAFETY: AVX2 is present.
@@ -615,7 +673,7 @@ mod tests {
                     "shrinking {src_w} → {out_w} fits every group's window"
                 );
             }
-            if simd::avx512_vbmi() {
+            if simd::avx512() {
                 let mut groups = vec![-3; SLOTS * out_w];
                 // SAFETY: AVX-512 F, BW, VBMI and AVX2 are present.
                 unsafe { simd::horizontal_groups(&taps, &line, &mut groups) };
@@ -628,6 +686,12 @@ mod tests {
                 unsafe { simd::finish(&portable, &bottom, w, &mut a) };
                 finish_row(&portable, &bottom, w, &mut b, 0);
                 assert_eq!(a, b, "second axis, {out_w} pixels, w {w}");
+                if simd::avx512() {
+                    let mut c = vec![3u8; 3 * out_w];
+                    // SAFETY: AVX-512 F, BW, VBMI2 and AVX2 are present.
+                    unsafe { simd::finish_groups(&portable, &bottom, w, &mut c) };
+                    assert_eq!(c, b, "second axis in groups, {out_w} pixels, w {w}");
+                }
             }
         }
     }
