@@ -15,6 +15,9 @@ pub struct ViewPose {
     pub heading_deg: f64,
 }
 
+/// The largest view whose every line the paste prefetches (a 224² view is 147 KiB).
+const VIEW_PREFETCH_MAX_BYTES: usize = 1 << 20;
+
 /// How the canvas is laid out.
 #[derive(Debug, Clone, PartialEq)]
 pub struct MapConfig {
@@ -267,8 +270,11 @@ impl GlobalMap {
         let row_hi = (v_hi.ceil() as i64) + 1;
 
         // Every line the loop below reads or writes, requested up front: the view is read along
-        // the footprint's rotated rows, which the hardware's stream detection does not follow.
-        crate::raster::prefetch(view.data, 0..view.data.len());
+        // the footprint's rotated rows, which the hardware's stream detection does not follow. A
+        // view larger than the caches is left alone: the loop may sample few of its lines.
+        if view.data.len() <= VIEW_PREFETCH_MAX_BYTES {
+            crate::raster::prefetch(view.data, 0..view.data.len());
+        }
         let (c0, c1) = (
             col_lo.clamp(0, n as i64) as usize,
             (col_hi + 1).clamp(0, n as i64) as usize,

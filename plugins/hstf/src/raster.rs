@@ -143,7 +143,7 @@ pub struct ColumnTaps {
     weights: Vec<[i16; 8]>,
     /// Per group of [`GROUP`] output pixels, where each byte of their (first, second) pairs sits
     /// in the [`WINDOW`] source bytes from the group's first offset; `None` when the group's
-    /// sources span more than that (shrinking by more than about 2).
+    /// sources span more than that (shrinking by more than about 3).
     groups: Vec<Option<[u8; 64]>>,
 }
 
@@ -262,7 +262,8 @@ pub(crate) mod simd {
     //! byte shuffle and mixed by one multiply-add of pairs, two pixels per vector. Where AVX-512
     //! VBMI is present, four pixels whose sources lie within 32 bytes take one read and one byte
     //! permute instead (half the instructions per pixel). Second axis: eight pixels at a time,
-    //! narrowed back to bytes and repacked from 4 to 3 bytes per pixel.
+    //! narrowed back to bytes and repacked from 4 to 3 bytes per pixel; with AVX-512 VBMI2,
+    //! sixteen, repacked by one byte compress.
     use super::{finish_row, ColumnTaps, ROUND, SLOTS, WEIGHT_BITS};
     use std::arch::x86_64::*;
 
