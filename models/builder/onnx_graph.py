@@ -68,13 +68,18 @@ class GraphBuilder:
             self._constants[key] = self.weight("const", array)
         return self._constants[key]
 
-    def op(self, op_type: str, inputs: list[str], name: str | None = None, out: str | None = None,
+    def op(self, op_type: str, inputs: list[str], name: str | None = None, out: str | list[str] | None = None,
            outputs: int = 1, domain: str = "", **attrs):
         node_name = self.unique(name or op_type)
         if outputs == 1:
             out_names = [out if out is not None else self.unique(node_name + "_out")]
             if out is not None:
                 self._used.add(out)
+        elif out is not None:
+            if len(out) != outputs:
+                raise ValueError(f"{node_name}: {len(out)} output names for {outputs} outputs")
+            out_names = list(out)
+            self._used.update(out_names)
         else:
             out_names = [self.unique(f"{node_name}_out{i}") for i in range(outputs)]
         self.nodes.append(helper.make_node(op_type, inputs, out_names, name=node_name, domain=domain, **attrs))

@@ -150,10 +150,12 @@ class Q4Linear:
 
     BLOCK = 32
 
-    def __init__(self, g: GraphBuilder, zero_points: str = "uint8", accuracy_level: int | None = None):
+    def __init__(self, g: GraphBuilder, zero_points: str = "uint8", accuracy_level: int | None = None,
+                 flat: bool = False):
         if zero_points not in ("uint8", "float"):
             raise DecoderBuildError(f"zero_points {zero_points!r}: expected 'uint8' or 'float'")
         self.g = g
+        self.flat = flat  # inputs are token rows [M, K]: the correction is one Gemm that adds into y
         self.zero_points = zero_points
         self.accuracy_level = accuracy_level
         self._block_sums: dict[str, str] = {}
@@ -163,8 +165,10 @@ class Q4Linear:
         return (codes[..., 0::2] | (codes[..., 1::2] << 4)).astype(np.uint8)  # low nibble first along K
 
     def block_sums(self, x: str, k: int) -> str:
+        """Sums of `x` over each block of 32 along K: [B, S, K / 32], or [M, K / 32] for flat rows."""
         if x not in self._block_sums:
-            shaped = self.g.op("Reshape", [x, self.g.const([0, 0, k // self.BLOCK, self.BLOCK])], name=x + "_blocks")
+            shape = [-1, k // self.BLOCK, self.BLOCK] if self.flat else [0, 0, k // self.BLOCK, self.BLOCK]
+            shaped = self.g.op("Reshape", [x, self.g.const(shape)], name=x + "_blocks")
             self._block_sums[x] = self.g.op("ReduceSum", [shaped, self.g.const([-1])], name=x + "_block_sums", keepdims=0)
         return self._block_sums[x]
 
@@ -201,22 +205,32 @@ class Q4Linear:
             name=name, domain="com.microsoft", **attrs,
         )
         if remainder is not None:
-            correction = self.g.op("MatMul", [self.block_sums(x, k), self.g.weight(name + ".block_offsets_t",
-                                                                                  remainder.T.astype(np.float32))],
-                                   name=name + "_offset")
+            offsets = self.g.weight(name + ".block_offsets_t", remainder.T.astype(np.float32))
+            if self.flat:
+                return self.g.op("Gemm", [self.block_sums(x, k), offsets, y], name=name + "_exact")
+            correction = self.g.op("MatMul", [self.block_sums(x, k), offsets], name=name + "_offset")
             y = self.g.op("Add", [y, correction], name=name + "_exact")
         return y
 
 
+def stacked_linear(linear, x: str, name: str, parts: list[tuple[np.ndarray, tuple | None]]) -> str:
+    """Linear layers that read the same `x` as one layer over their rows stacked along N: each output
+    column is the same dot product, and one kernel call (with one block-offset correction) replaces
+    several small ones, whose per-call cost dominates decoding one token."""
+    weight = np.concatenate([w for w, _ in parts], axis=0)
+    raws = [raw for _, raw in parts]
+    if all(raw is None for raw in raws):
+        return linear(x, name, weight)
+    if any(raw is None for raw in raws):
+        raise DecoderBuildError(f"{name}: stacking 4-bit layers with layers that are not Q4_1")
+    return linear(x, name, weight, tuple(np.concatenate([r[j] for r in raws], axis=0) for j in range(3)))
+
+
 def fused_q4(g: GraphBuilder, linear: "Q4Linear", x: str, name: str, parts: list[tuple[np.ndarray, tuple]]) -> list[str]:
-    """Linear layers that read the same `x` as one MatMulNBits over their rows stacked along N, then
-    split: each output is the same per-column dot product, and one kernel call (with one block-offset
-    correction) replaces several small ones, whose per-call cost dominates decoding one token."""
+    """`stacked_linear`, split back into one output per layer."""
     if len(parts) == 1 or any(raw is None for _, raw in parts):
         return [linear(x, f"{name}.{i}", w, raw) for i, (w, raw) in enumerate(parts)]
-    weight = np.concatenate([w for w, _ in parts], axis=0)
-    raw = tuple(np.concatenate([r[j] for _, r in parts], axis=0) for j in range(3))
-    y = linear(x, name, weight, raw)
+    y = stacked_linear(linear, x, name, parts)
     sizes = [w.shape[0] for w, _ in parts]
     return g.op("Split", [y, g.const(sizes)], name=name + "_split", outputs=len(parts), axis=-1)
 
@@ -240,15 +254,26 @@ def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
     return inputs, outputs
 
 
+ATTENTION_KINDS = ("fused", "ops")
+
+
 def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_points: str = "uint8",
-                  q4_accuracy_level: int | None = None) -> tuple[onnx.ModelProto, LlamaConfig]:
+                  q4_accuracy_level: int | None = None,
+                  attention: str = "fused") -> tuple[onnx.ModelProto, LlamaConfig]:
+    """The decoder graph. ``attention="fused"`` runs each layer's rotary embedding, cache append and
+    grouped-query attention as one com.microsoft ``GroupQueryAttention`` node; ``"ops"`` spells
+    them out in standard ONNX operators (about 30 nodes a layer, whose per-node cost dominated
+    decoding one token). Both keep the interface above, padding included: the fused kernel masks
+    causally itself and takes the padding mask as an additive ``attention_bias``."""
+    if attention not in ATTENTION_KINDS:
+        raise DecoderBuildError(f"attention {attention!r}: expected one of {ATTENTION_KINDS}")
     config = read_config(reader)
     weights = dequantised_tensors(reader)
     raw_tensors = {t.name: t for t in reader.tensors}
     if "output.weight" in weights:
         raise DecoderBuildError("GGUF has a separate output.weight; this builder assumes tied embeddings")
     g = GraphBuilder("smollm2_decoder")
-    linear = Q4Linear(g, q4_zero_points, q4_accuracy_level) if quantised else Fp32Linear(g)
+    linear = Q4Linear(g, q4_zero_points, q4_accuracy_level, flat=attention == "fused") if quantised else Fp32Linear(g)
     c = config
     f32 = np.float32
 
@@ -259,27 +284,47 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
     embed = g.weight("token_embd.weight", weights["token_embd.weight"])
     hidden = g.op("Gather", [embed, "input_ids"], name="embed_tokens", axis=0)
 
-    # Cache-slot causal mask combined with the padding mask, as an additive bias [B, 1, 1, S, T].
     seq_len = g.op("Shape", ["input_ids"], name="seq_len", start=1, end=2)
-    past_len = g.op("Shape", ["past_key_values.0.key"], name="past_len", start=2, end=3)
-    total_len = g.op("Add", [seq_len, past_len], name="total_len")
+    mask_len = g.op("Shape", ["attention_mask"], name="mask_len", start=1, end=2)
     zero, one = g.const(0), g.const(1)
-    key_slots = g.op("Range", [zero, g.op("Squeeze", [total_len, g.const([0])]), one], name="key_slots")
-    query_slots = g.op("Add", [g.op("Range", [zero, g.op("Squeeze", [seq_len, g.const([0])]), one], name="query_range"),
-                               past_len], name="query_slots")
-    causal = g.op("LessOrEqual", [key_slots, g.op("Unsqueeze", [query_slots, g.const([1])])], name="causal")  # [S, T]
     padding = g.op("Cast", ["attention_mask"], name="mask_bool", to=onnx.TensorProto.BOOL)
-    padding = g.op("Unsqueeze", [padding, g.const([1, 2, 3])], name="mask_5d")  # [B, 1, 1, 1, T]
-    allowed = g.op("And", [padding, causal], name="allowed")  # [B, 1, 1, S, T]
-    bias = g.op("Where", [allowed, g.const(0.0, f32), g.const(np.finfo(np.float32).min, f32)], name="attn_bias")
+    masked = g.const(np.finfo(np.float32).min, f32)
+    if attention == "fused":
+        # GroupQueryAttention masks causally itself. Its seqlens_k (the last valid slot of each
+        # row) describes right padding only, so every row is given the full length and the
+        # padding goes in as an additive bias [B, 1, S, T]; its rotary tables cover every
+        # position of the context, [context, head_dim / 2].
+        batch = g.op("Shape", ["attention_mask"], name="batch", start=0, end=1)
+        total_i32 = g.op("Cast", [g.op("Squeeze", [mask_len, g.const([0])], name="mask_len_scalar")],
+                         name="total_len_i32", to=onnx.TensorProto.INT32)
+        seqlens_k = g.op("Expand", [g.op("Sub", [total_i32, g.const(1, np.int32)], name="last_slot"), batch],
+                         name="seqlens_k")
+        table = np.outer(np.arange(c.context_length, dtype=np.float64), rope_inv_freq(c).astype(np.float64))
+        cos_cache = g.weight("rope_cos_cache", np.cos(table).astype(f32))
+        sin_cache = g.weight("rope_sin_cache", np.sin(table).astype(f32))
+        row_bias = g.op("Where", [g.op("Unsqueeze", [padding, g.const([1, 2])], name="mask_4d"), g.const(0.0, f32), masked],
+                        name="padding_bias_row")  # [B, 1, 1, T]
+        bias_shape = g.op("Concat", [batch, g.const([1]), seq_len, mask_len], name="bias_shape", axis=0)
+        padding_bias = g.op("Expand", [row_bias, bias_shape], name="padding_bias")
+    else:
+        # Cache-slot causal mask combined with the padding mask, as an additive bias [B, 1, 1, S, T].
+        past_len = g.op("Shape", ["past_key_values.0.key"], name="past_len", start=2, end=3)
+        total_len = g.op("Add", [seq_len, past_len], name="total_len")
+        key_slots = g.op("Range", [zero, g.op("Squeeze", [total_len, g.const([0])]), one], name="key_slots")
+        query_slots = g.op("Add", [g.op("Range", [zero, g.op("Squeeze", [seq_len, g.const([0])]), one], name="query_range"),
+                                   past_len], name="query_slots")
+        causal = g.op("LessOrEqual", [key_slots, g.op("Unsqueeze", [query_slots, g.const([1])])], name="causal")  # [S, T]
+        allowed = g.op("And", [g.op("Unsqueeze", [padding, g.const([1, 2, 3])], name="mask_5d"), causal],
+                       name="allowed")  # [B, 1, 1, S, T]
+        bias = g.op("Where", [allowed, g.const(0.0, f32), masked], name="attn_bias")
 
-    # RoPE tables from position_ids: cos/sin [B, 1, S, head_dim] (half-split layout).
-    positions = g.op("Cast", ["position_ids"], name="positions_f", to=onnx.TensorProto.FLOAT)
-    angles = g.op("Mul", [g.op("Unsqueeze", [positions, g.const([2])]), g.weight("rope_inv_freq", rope_inv_freq(c))],
-                  name="rope_angles")
-    angles = g.op("Concat", [angles, angles], name="rope_angles_full", axis=-1)
-    cos = g.op("Unsqueeze", [g.op("Cos", [angles], name="rope_cos"), g.const([1])])
-    sin = g.op("Unsqueeze", [g.op("Sin", [angles], name="rope_sin"), g.const([1])])
+        # RoPE tables from position_ids: cos/sin [B, 1, S, head_dim] (half-split layout).
+        positions = g.op("Cast", ["position_ids"], name="positions_f", to=onnx.TensorProto.FLOAT)
+        angles = g.op("Mul", [g.op("Unsqueeze", [positions, g.const([2])]), g.weight("rope_inv_freq", rope_inv_freq(c))],
+                      name="rope_angles")
+        angles = g.op("Concat", [angles, angles], name="rope_angles_full", axis=-1)
+        cos = g.op("Unsqueeze", [g.op("Cos", [angles], name="rope_cos"), g.const([1])])
+        sin = g.op("Unsqueeze", [g.op("Sin", [angles], name="rope_sin"), g.const([1])])
     half = c.head_dim // 2
 
     def rms_norm(x: str, weight_name: str, name: str) -> str:
@@ -301,24 +346,92 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         tensor = raw_tensors[name]
         return q4_1_blocks(tensor) if tensor.tensor_type == gguf.GGMLQuantizationType.Q4_1 else None
 
-    scale = f32(1.0 / np.sqrt(c.head_dim))
-    for i in range(c.layers):
-        n = layer_names(i)
-        p = f"layers.{i}."
-        x = rms_norm(hidden, n["attn_norm"], p + "input_norm")
+    def feed_forward(hidden: str, n: dict, p: str) -> str:
+        x = rms_norm(hidden, n["ffn_norm"], p + "post_attention_norm")
+        if quantised:
+            gate, up = fused_q4(g, linear, x, p + "gate_up_proj",
+                                [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])), (weights[n["ffn_up"]], raw_of(n["ffn_up"]))])
+        else:
+            gate = linear(x, p + "gate_proj", weights[n["ffn_gate"]], raw_of(n["ffn_gate"]))
+            up = linear(x, p + "up_proj", weights[n["ffn_up"]], raw_of(n["ffn_up"]))
+        act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
+        down = linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
+        return g.op("Add", [hidden, down], name=p + "ffn_residual")
+
+    def finish(flat: str) -> tuple[onnx.ModelProto, LlamaConfig]:
+        """The tied lm_head over the final normed token rows [B * S, width], and the model."""
+        logits = g.op("Gemm", [flat, embed], name="lm_head", transB=1)  # tied: reuse the embedding matrix
+        logits_shape = g.op("Concat", [g.op("Shape", ["input_ids"], name="ids_shape"), g.const([c.vocab])],
+                            name="logits_shape", axis=0)
+        g.op("Reshape", [logits, logits_shape], name="logits_3d", out="logits")
+        for spec in out_specs:
+            g.outputs.append(onnx.helper.make_tensor_value_info(
+                spec["name"], onnx.TensorProto.FLOAT, spec["shape"]))
+        extra = {"com.microsoft": 1} if quantised or attention == "fused" else None
+        doc = "SmolLM2-135M-Instruct decoder with KV cache, converted from GGUF Q4_1 (aeronav builder)"
+        return g.model(extra_opsets=extra, doc=doc + (" — 4-bit MatMulNBits" if quantised else " — fp32")), config
+
+    def qkv_weights(n: dict) -> list[tuple[np.ndarray, tuple | None]]:
         wq = unpermute_rows(weights[n["attn_q"]], c.heads)
         wk = unpermute_rows(weights[n["attn_k"]], c.kv_heads)
         raw_q, raw_k = raw_of(n["attn_q"]), raw_of(n["attn_k"])
         if raw_q is not None:
             raw_q = tuple(unpermute_rows(a.reshape(a.shape[0], -1), c.heads).reshape(a.shape) for a in raw_q)
             raw_k = tuple(unpermute_rows(a.reshape(a.shape[0], -1), c.kv_heads).reshape(a.shape) for a in raw_k)
+        return [(wq, raw_q), (wk, raw_k), (weights[n["attn_v"]], raw_of(n["attn_v"]))]
+
+    def skip_norm(hidden: str, delta: str, weight_name: str, name: str) -> tuple[str, str]:
+        """RMS norm of hidden + delta, and that sum: one com.microsoft node."""
+        normed, total = g.op("SkipSimplifiedLayerNormalization", [hidden, delta, g.weight(weight_name, weights[weight_name])],
+                             name=name, domain="com.microsoft", outputs=4,
+                             out=[name + "_out", "", "", name + "_sum"], epsilon=c.rms_eps)[::3]
+        return normed, total
+
+    if attention == "fused":
+        # Token rows [B * S, width] throughout, so each 4-bit layer's block-offset correction is a
+        # Gemm that adds into the kernel's output; [B, S, ...] only around the attention.
+        rows = g.op("Reshape", [hidden, g.const([-1, c.width])], name="token_rows")
+        batch_seq = g.op("Shape", ["input_ids"], name="batch_seq")
+        per_token = g.op("Concat", [batch_seq, g.const([-1])], name="per_token_shape", axis=0)
+        x = rms_norm(rows, layer_names(0)["attn_norm"], "layers.0.input_norm")
+        delta = None
+        for i in range(c.layers):
+            n = layer_names(i)
+            p = f"layers.{i}."
+            if delta is not None:
+                x, rows = skip_norm(rows, delta, n["attn_norm"], p + "input_norm")
+            qkv = stacked_linear(linear, x, p + "qkv_proj", qkv_weights(n))
+            context, _, _ = g.op(
+                "GroupQueryAttention",
+                [g.op("Reshape", [qkv, per_token], name=p + "qkv_tokens"), "", "",
+                 f"past_key_values.{i}.key", f"past_key_values.{i}.value", seqlens_k, total_i32,
+                 cos_cache, sin_cache, "", padding_bias],
+                name=p + "attention", domain="com.microsoft", outputs=3,
+                out=[p + "context", f"present.{i}.key", f"present.{i}.value"],
+                num_heads=c.heads, kv_num_heads=c.kv_heads, do_rotary=1, rotary_interleaved=0)
+            context = g.op("Reshape", [context, g.const([-1, c.width])], name=p + "context_rows")
+            attn = linear(context, p + "o_proj", weights[n["attn_output"]], raw_of(n["attn_output"]))
+            x, rows = skip_norm(rows, attn, n["ffn_norm"], p + "post_attention_norm")
+            gate, up = g.op("Split", [stacked_linear(linear, x, p + "gate_up_proj",
+                                                     [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])),
+                                                      (weights[n["ffn_up"]], raw_of(n["ffn_up"]))]),
+                                      g.const([c.ffn, c.ffn])], name=p + "gate_up_split", outputs=2, axis=-1)
+            act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
+            delta = linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]],
+                           raw_of(n["ffn_down"]))
+        flat, _ = skip_norm(rows, delta, "output_norm.weight", "final_norm")
+        return finish(flat)
+
+    scale = f32(1.0 / np.sqrt(c.head_dim))
+    for i in range(c.layers):
+        n = layer_names(i)
+        p = f"layers.{i}."
+        x = rms_norm(hidden, n["attn_norm"], p + "input_norm")
+        parts = qkv_weights(n)
         if quantised:
-            q, k, v = fused_q4(g, linear, x, p + "qkv_proj",
-                               [(wq, raw_q), (wk, raw_k), (weights[n["attn_v"]], raw_of(n["attn_v"]))])
+            q, k, v = fused_q4(g, linear, x, p + "qkv_proj", parts)
         else:
-            q = linear(x, p + "q_proj", wq, raw_q)
-            k = linear(x, p + "k_proj", wk, raw_k)
-            v = linear(x, p + "v_proj", weights[n["attn_v"]], raw_of(n["attn_v"]))
+            q, k, v = (linear(x, p + f"{part}_proj", w, raw) for part, (w, raw) in zip("qkv", parts))
         q = g.op("Transpose", [g.op("Reshape", [q, g.const([0, 0, c.heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "q_heads")
         k = g.op("Transpose", [g.op("Reshape", [k, g.const([0, 0, c.kv_heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "k_heads")
         v = g.op("Transpose", [g.op("Reshape", [v, g.const([0, 0, c.kv_heads, c.head_dim])])], perm=[0, 2, 1, 3], name=p + "v_heads")
@@ -338,30 +451,10 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         context = g.op("Reshape", [context, g.const([0, 0, c.width])], name=p + "context_flat")
         attn = linear(context, p + "o_proj", weights[n["attn_output"]], raw_of(n["attn_output"]))
         hidden = g.op("Add", [hidden, attn], name=p + "attn_residual")
-
-        x = rms_norm(hidden, n["ffn_norm"], p + "post_attention_norm")
-        if quantised:
-            gate, up = fused_q4(g, linear, x, p + "gate_up_proj",
-                                [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])), (weights[n["ffn_up"]], raw_of(n["ffn_up"]))])
-        else:
-            gate = linear(x, p + "gate_proj", weights[n["ffn_gate"]], raw_of(n["ffn_gate"]))
-            up = linear(x, p + "up_proj", weights[n["ffn_up"]], raw_of(n["ffn_up"]))
-        act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
-        down = linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
-        hidden = g.op("Add", [hidden, down], name=p + "ffn_residual")
+        hidden = feed_forward(hidden, n, p)
 
     hidden = rms_norm(hidden, "output_norm.weight", "final_norm")
-    flat = g.op("Reshape", [hidden, g.const([-1, c.width])], name="final_flat")
-    logits = g.op("Gemm", [flat, embed], name="lm_head", transB=1)  # tied: reuse the embedding matrix
-    logits_shape = g.op("Concat", [g.op("Shape", ["input_ids"], name="ids_shape"), g.const([c.vocab])], name="logits_shape", axis=0)
-    g.op("Reshape", [logits, logits_shape], name="logits_3d", out="logits")
-
-    for spec in out_specs:
-        g.outputs.append(onnx.helper.make_tensor_value_info(
-            spec["name"], onnx.TensorProto.FLOAT, spec["shape"]))
-    extra = {"com.microsoft": 1} if quantised else None
-    doc = "SmolLM2-135M-Instruct decoder with KV cache, converted from GGUF Q4_1 (aeronav builder)"
-    return g.model(extra_opsets=extra, doc=doc + (" — 4-bit MatMulNBits" if quantised else " — fp32")), config
+    return finish(g.op("Reshape", [hidden, g.const([-1, c.width])], name="final_flat"))
 
 
 def save_with_external_data(model: onnx.ModelProto, path: Path, data_name: str) -> None:

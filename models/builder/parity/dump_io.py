@@ -9,7 +9,8 @@ and DIR/index.json listing the graph folders. Tensor names are made file-safe by
 character outside [A-Za-z0-9._-] with '_'. The Rust parity test feeds the same inputs through the
 runtime and compares the outputs (<= 1e-4 absolute).
 
-Inputs: symbols batch=2, seq=2 (decoder) or 7, past_seq=3, total_seq=past_seq+seq, other symbols 4;
+Inputs: symbols batch=2, seq=1 (decoder: one decode step on a cache; GroupQueryAttention takes a
+multi-token step on a cache for batch 1 only) or 7, past_seq=3, total_seq=past_seq+seq, other symbols 4;
 float tensors ~ N(0, 1) (past key/values ~ N(0, 0.5²)); input_ids uniform in the vocabulary (the
 decoder's logits width, else the bundle's text tokenizer); attention_mask ones with padding in row 1
 (right padding for encoders, left padding for the decoder); position_ids follow the mask;
@@ -51,7 +52,7 @@ def make_inputs(bundle: Path, manifest: dict, spec: dict, seed: int) -> dict[str
     rng = np.random.default_rng(seed)
     names = {i["name"] for i in spec["inputs"]}
     is_decoder = any(n.startswith("past_key_values.") for n in names)
-    dims = {"batch": 2, "seq": 2 if is_decoder else 7, "past_seq": 3}
+    dims = {"batch": 2, "seq": 1 if is_decoder else 7, "past_seq": 3}
     dims["total_seq"] = dims["past_seq"] + dims["seq"]
     vocab = _vocab_size(bundle, manifest, spec) if "input_ids" in names else None
 
