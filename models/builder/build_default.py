@@ -110,10 +110,11 @@ class Step:
 
 
 class Builder:
-    def __init__(self, out: Path, cache: Path, force: bool):
+    def __init__(self, out: Path, cache: Path, force: bool, decoder_attention: str = "fused"):
         self.out = out
         self.cache = cache
         self.force = force
+        self.decoder_attention = decoder_attention
         self.work = cache / "work"
         self.source_hash = builder_source_hash()
         self.versions = tool_versions()
@@ -129,6 +130,8 @@ class Builder:
             "inputs": {str(p): mf.sha256_file(p) for p in step.inputs()},
             "builder": self.source_hash, "versions": self.versions,
         }
+        if step.name in ("decoder", "decoder_q4"):
+            material["attention"] = self.decoder_attention
         return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 
     def stamp_valid(self, step: Step, key: str) -> dict | None:
@@ -253,7 +256,7 @@ def build_decoder(b: Builder) -> dict:
 
     reader = gguf.GGUFReader(str(b.member(sources.SMOLLM2)))
     tokenizer_report = gguf_tokenizer.write_tokenizer(reader, b.out / "decoder_tokenizer.json")
-    model, config = smollm.build_decoder(reader, quantised=False)
+    model, config = smollm.build_decoder(reader, quantised=False, attention=b.decoder_attention)
     smollm.save_with_external_data(model, b.out / "decoder.onnx", "decoder.onnx.data")
     del model
     report = {"config": config.__dict__, "tokenizer": tokenizer_report}
@@ -275,7 +278,7 @@ def build_decoder_q4(b: Builder) -> dict:
     from builder import smollm
 
     reader = gguf.GGUFReader(str(b.member(sources.SMOLLM2)))
-    model, _ = smollm.build_decoder(reader, quantised=True)
+    model, _ = smollm.build_decoder(reader, quantised=True, attention=b.decoder_attention)
     smollm.save_with_external_data(model, b.out / "decoder_q4.onnx", "decoder_q4.onnx.data")
     del model
     tokenizer = b.out / "decoder_tokenizer.json"
@@ -425,11 +428,16 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
 
 
 def main() -> int:
+    from builder import smollm
+
     parser = argparse.ArgumentParser(description="Build the default aeronav bundle from pinned registry packages.")
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "default")
     parser.add_argument("--cache", type=Path, default=None, help="defaults to $AERONAV_CACHE_DIR or ~/.cache/aeronav")
     parser.add_argument("--force", action="store_true", help="rebuild every step even when its stamp matches")
     parser.add_argument("--no-q4", action="store_true", help="skip the 4-bit decoder variant")
+    parser.add_argument("--decoder-attention", choices=smollm.ATTENTION_KINDS, default="fused",
+                        help="the decoders' graph form (smollm.build_decoder); 'ops' builds the standard-operator "
+                             "form, to compare against with `aeronav bench --bundle`")
     args = parser.parse_args()
     cache = args.cache or sources.default_cache_dir()
     args.out.mkdir(parents=True, exist_ok=True)
@@ -437,7 +445,7 @@ def main() -> int:
     try:
         for wheel in sources.ALL_WHEELS:
             sources.fetch_wheel(wheel, cache, log)  # verify every pin, even when nothing is rebuilt
-        b = Builder(args.out, cache, args.force)
+        b = Builder(args.out, cache, args.force, args.decoder_attention)
         reports = {}
         for step in STEPS:
             if step.name == "decoder_q4" and args.no_q4:
