@@ -1,10 +1,10 @@
 """SmolLM2-135M-Instruct from its GGUF (llama architecture) to an ONNX decoder with a KV cache.
 
-Interface (the layout optimum and onnxruntime-genai use):
+Interface (the layout optimum and onnxruntime-genai use, but for logits of the last position only):
   inputs  input_ids [batch, seq] int64, attention_mask [batch, total_seq] int64,
           position_ids [batch, seq] int64,
           past_key_values.{i}.key / .value [batch, kv_heads, past_seq, head_dim] float32
-  outputs logits [batch, seq, vocab] float32,
+  outputs logits [batch, 1, vocab] float32 (the last position of each row),
           present.{i}.key / .value [batch, kv_heads, total_seq, head_dim] float32
 with total_seq = past_seq + seq. Slot j of the cache attends to slot k when k <= past_seq + j
 (causal over cache slots) and attention_mask[b, k] == 1 (left padding); RoPE uses position_ids,
@@ -245,7 +245,7 @@ def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
         {"name": "attention_mask", "dtype": "int64", "shape": ["batch", "total_seq"]},
         {"name": "position_ids", "dtype": "int64", "shape": ["batch", "seq"]},
     ]
-    outputs = [{"name": "logits", "dtype": "float32", "shape": ["batch", "seq", config.vocab]}]
+    outputs = [{"name": "logits", "dtype": "float32", "shape": ["batch", 1, config.vocab]}]
     for i in range(config.layers):
         for part in ("key", "value"):
             inputs.append({"name": f"past_key_values.{i}.{part}", "dtype": "float32", "shape": kv})
@@ -359,11 +359,16 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         return g.op("Add", [hidden, down], name=p + "ffn_residual")
 
     def finish(flat: str) -> tuple[onnx.ModelProto, LlamaConfig]:
-        """The tied lm_head over the final normed token rows [B * S, width], and the model."""
-        logits = g.op("Gemm", [flat, embed], name="lm_head", transB=1)  # tied: reuse the embedding matrix
-        logits_shape = g.op("Concat", [g.op("Shape", ["input_ids"], name="ids_shape"), g.const([c.vocab])],
-                            name="logits_shape", axis=0)
-        g.op("Reshape", [logits, logits_shape], name="logits_3d", out="logits")
+        """The tied lm_head over the last position of each row of the final normed token rows
+        [B * S, width], and the model. Only the last position picks the next token; the lm_head of
+        every prompt position was a third of a 131-token prefill."""
+        rows_shape = g.op("Concat", [g.op("Shape", ["input_ids"], name="ids_batch", start=0, end=1), g.const([-1, c.width])],
+                          name="final_rows_shape", axis=0)
+        per_row = g.op("Reshape", [flat, rows_shape], name="final_rows")  # [B, S, width]
+        last = g.op("Reshape", [g.op("Gather", [per_row, g.const([-1])], name="final_last", axis=1),  # [B, 1, width]
+                                g.const([-1, c.width])], name="final_last_rows")  # [B, width]
+        logits = g.op("Gemm", [last, embed], name="lm_head", transB=1)  # tied: reuse the embedding matrix
+        g.op("Unsqueeze", [logits, g.const([1])], name="logits_3d", out="logits")
         for spec in out_specs:
             g.outputs.append(onnx.helper.make_tensor_value_info(
                 spec["name"], onnx.TensorProto.FLOAT, spec["shape"]))

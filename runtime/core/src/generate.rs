@@ -467,8 +467,19 @@ impl Generator {
             })?
             .try_extract_tensor::<f32>()
             .map_err(|e| self.ort_err(e))?;
+        // [batch, seq, vocab] or, for a graph that computes only the last position's, [batch, 1, vocab].
         let vocab = *logits.0.last().unwrap_or(&0) as usize;
-        let last = logits.1[(n - 1) * vocab..n * vocab].to_vec();
+        let rows = logits.1.len().checked_div(vocab).unwrap_or(0);
+        if rows == 0 || rows > n {
+            return Err(Error::Ort {
+                context: format!("decoder ({})", self.graph.path.display()),
+                message: format!(
+                    "`logits` has shape {:?}, expected [1, {n} or 1, vocab]",
+                    &logits.0[..]
+                ),
+            });
+        }
+        let last = logits.1[(rows - 1) * vocab..rows * vocab].to_vec();
         let mut presents = Vec::with_capacity(2 * self.layers);
         for i in 0..2 * self.layers {
             let name = format!(
