@@ -40,12 +40,15 @@ PROMPTS = (
 class OrtDecoder:
     """Greedy generation with the bundle's decoder graph and its KV cache."""
 
-    def __init__(self, graph: Path, threads: int = 2):
+    def __init__(self, graph: Path, threads: int = 2, profile_prefix: str | None = None):
         import onnxruntime as ort
 
         options = ort.SessionOptions()
         options.intra_op_num_threads = threads
         options.graph_optimization_level = ort.GraphOptimizationLevel.ORT_ENABLE_ALL
+        if profile_prefix is not None:
+            options.enable_profiling = True
+            options.profile_file_prefix = profile_prefix
         self.session = ort.InferenceSession(str(graph), options, providers=["CPUExecutionProvider"])
         self.past_names = [i.name for i in self.session.get_inputs() if i.name.startswith("past_key_values.")]
         first = self.session.get_inputs()[3]
