@@ -286,7 +286,6 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
 
     seq_len = g.op("Shape", ["input_ids"], name="seq_len", start=1, end=2)
     mask_len = g.op("Shape", ["attention_mask"], name="mask_len", start=1, end=2)
-    zero, one = g.const(0), g.const(1)
     padding = g.op("Cast", ["attention_mask"], name="mask_bool", to=onnx.TensorProto.BOOL)
     masked = g.const(np.finfo(np.float32).min, f32)
     if attention == "fused":
@@ -308,6 +307,7 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         padding_bias = g.op("Expand", [row_bias, bias_shape], name="padding_bias")
     else:
         # Cache-slot causal mask combined with the padding mask, as an additive bias [B, 1, 1, S, T].
+        zero, one = g.const(0), g.const(1)
         past_len = g.op("Shape", ["past_key_values.0.key"], name="past_len", start=2, end=3)
         total_len = g.op("Add", [seq_len, past_len], name="total_len")
         key_slots = g.op("Range", [zero, g.op("Squeeze", [total_len, g.const([0])]), one], name="key_slots")
@@ -346,6 +346,11 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         tensor = raw_tensors[name]
         return q4_1_blocks(tensor) if tensor.tensor_type == gguf.GGMLQuantizationType.Q4_1 else None
 
+    def gated_down(gate: str, up: str, n: dict, p: str) -> str:
+        """down_proj(SiLU(gate) * up)."""
+        act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
+        return linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
+
     def feed_forward(hidden: str, n: dict, p: str) -> str:
         x = rms_norm(hidden, n["ffn_norm"], p + "post_attention_norm")
         if quantised:
@@ -354,9 +359,7 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         else:
             gate = linear(x, p + "gate_proj", weights[n["ffn_gate"]], raw_of(n["ffn_gate"]))
             up = linear(x, p + "up_proj", weights[n["ffn_up"]], raw_of(n["ffn_up"]))
-        act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
-        down = linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
-        return g.op("Add", [hidden, down], name=p + "ffn_residual")
+        return g.op("Add", [hidden, gated_down(gate, up, n, p)], name=p + "ffn_residual")
 
     def finish(flat: str) -> tuple[onnx.ModelProto, LlamaConfig]:
         """The tied lm_head over the last position of each row of the final normed token rows
@@ -421,9 +424,7 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
                                                      [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])),
                                                       (weights[n["ffn_up"]], raw_of(n["ffn_up"]))]),
                                       g.const([c.ffn, c.ffn])], name=p + "gate_up_split", outputs=2, axis=-1)
-            act = g.op("Mul", [gate, g.op("Sigmoid", [gate], name=p + "gate_sigmoid")], name=p + "silu")
-            delta = linear(g.op("Mul", [act, up], name=p + "gated"), p + "down_proj", weights[n["ffn_down"]],
-                           raw_of(n["ffn_down"]))
+            delta = gated_down(gate, up, n, p)
         flat, _ = skip_norm(rows, delta, "output_norm.weight", "final_norm")
         return finish(flat)
 
