@@ -360,6 +360,9 @@ struct aeronav_params aeronav_default_params(void);
  * Opens the bundle at `bundle_dir` (verifying every pinned file, loading ONNX Runtime once per
  * process, one session per graph, checking each graph against its role's contract) and the
  * plugins the pipeline needs. Slow (seconds for the default bundle): do it once and share it.
+ * Graphs that ONNX Runtime optimised for this machine in an earlier process are opened from the
+ * graph cache (`~/.cache/aeronav/optimized-graphs`; the environment variable AERONAV_GRAPH_CACHE
+ * names another directory, or `off`); each is checked against the sha256 recorded with it.
  *
  * Ownership: `bundle_dir` and `params` (with its strings) are only read during the call. On
  * success `*out` receives a navigator the caller owns and releases with aeronav_navigator_free();

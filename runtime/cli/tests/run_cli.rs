@@ -115,6 +115,69 @@ fn citynav_run_on_the_default_bundle_completes() {
     assert!(record["scores"]["vlnce"]["ne"].as_f64().unwrap() >= 0.0);
 }
 
+/// The graphs `aeronav run` optimised, as `.onnx` files in the graph cache directory.
+fn cached_graphs(dir: &Path) -> usize {
+    std::fs::read_dir(dir)
+        .map(|d| {
+            d.filter_map(|e| e.ok())
+                .filter(|e| e.path().extension().is_some_and(|x| x == "onnx"))
+                .count()
+        })
+        .unwrap_or(0)
+}
+
+#[test]
+fn the_graph_cache_is_in_the_cache_directory_unless_the_environment_turns_it_off() {
+    // The set-up cache moves with AERONAV_CACHE_DIR, so ONNX Runtime is named explicitly.
+    let ort_lib = std::env::var_os("AERONAV_ORT_LIB")
+        .map(PathBuf::from)
+        .unwrap_or_else(aeronav_core::paths::cached_ort_library);
+    let cache = tempfile::tempdir().unwrap();
+    let out_dir = tempfile::tempdir().unwrap();
+    let run = |graph_cache: Option<&str>| {
+        let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
+        let mut c = Command::new(exe);
+        c.args(["run", "--pipeline", "citynav", "--commander", "none"])
+            .arg("--bundle")
+            .arg(bundle("default"))
+            .arg("--ort-lib")
+            .arg(&ort_lib)
+            .arg("--out")
+            .arg(out_dir.path())
+            .env("AERONAV_PLUGIN_PATH", exe.parent().unwrap().join("deps"))
+            .env("AERONAV_CACHE_DIR", cache.path())
+            .env_remove("AERONAV_GRAPH_CACHE");
+        if let Some(v) = graph_cache {
+            c.env("AERONAV_GRAPH_CACHE", v);
+        }
+        let o = c.output().unwrap();
+        let (stdout, stderr) = text(&o);
+        assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+        std::fs::read_to_string(out_dir.path().join("episode.json")).unwrap()
+    };
+    let default_dir = cache.path().join("optimized-graphs");
+    let uncached = run(Some("off"));
+    assert!(
+        !default_dir.exists(),
+        "nothing is written with the cache off"
+    );
+    let writing = run(None);
+    // vision, projector, text_encoder and citynav_policy.
+    assert_eq!(cached_graphs(&default_dir), 4);
+    let reading = run(None);
+    let moved = cache.path().join("elsewhere");
+    run(Some(moved.to_str().unwrap()));
+    assert_eq!(cached_graphs(&moved), 4);
+    // The same decisions, so the same episode, whether the graphs were optimised now or before.
+    let trajectory = |record: &str| {
+        let v: serde_json::Value = serde_json::from_str(record).unwrap();
+        v["path"].clone()
+    };
+    assert!(!trajectory(&uncached).is_null());
+    assert_eq!(trajectory(&writing), trajectory(&uncached));
+    assert_eq!(trajectory(&reading), trajectory(&uncached));
+}
+
 #[test]
 fn two_eval_shards_merged_equal_one_run() {
     let dir = tempfile::tempdir().unwrap();

@@ -18,6 +18,7 @@ use tokenizers::Tokenizer;
 
 use crate::contract::{self, GraphTensor};
 use crate::error::{Error, Result};
+use crate::graph_cache::{CacheSlot, GraphCache, SourceStamp};
 use crate::manifest::{DType, GraphSpec, Manifest, OptimizationLevel};
 use crate::ort_env;
 
@@ -36,6 +37,9 @@ pub struct LoadOptions {
     /// Load only these roles (those of them the bundle has); every role when `None`. Only the
     /// files of the loaded graphs are hashed: `bundle verify` ([`Bundle::verify`]) checks them all.
     pub roles: Option<BTreeSet<String>>,
+    /// Where the graphs ONNX Runtime optimised for this machine are kept between processes
+    /// ([`crate::graph_cache`]).
+    pub graph_cache: GraphCache,
 }
 
 /// The graph roles a pipeline (by its manifest name, `aerialvla` or `citynav`) runs: what a
@@ -104,6 +108,8 @@ pub struct LoadedGraph {
     pub variant: Option<String>,
     pub spec: GraphSpec,
     pub path: PathBuf,
+    /// The optimised copy of the graph the session was opened from, when the graph cache had one.
+    pub cached: Option<PathBuf>,
     /// `Session::run` needs exclusive access; navigators on several threads share the session.
     pub session: Mutex<Session>,
 }
@@ -451,20 +457,44 @@ impl Bundle {
                 Some(v) => format!("{role} (variant {v})"),
                 None => role.clone(),
             };
-            if let Err(p) = self.open_checked(rt, &label, spec, options) {
+            if let Err(p) =
+                self.open_checked(rt, &label, spec, options, Opening::Source(None, None))
+            {
                 problems.extend(p);
             }
         }
         problems
     }
 
+    /// The graph's place in the graph cache, when it is cached: a graph in one file that ONNX
+    /// Runtime optimises, with a cache directory to keep it in.
+    fn cache_slot(
+        &self,
+        ort_version: Option<&str>,
+        spec: &GraphSpec,
+        options: &LoadOptions,
+    ) -> Option<CacheSlot> {
+        let level = spec.optimization_level.unwrap_or(OptimizationLevel::All);
+        if !spec.data_files.is_empty()
+            || level == OptimizationLevel::Disable
+            || !is_sha256_hex(&spec.sha256)
+        {
+            return None;
+        }
+        let dir = options.graph_cache.dir()?;
+        Some(CacheSlot::new(&dir, &spec.sha256, ort_version?, level))
+    }
+
+    /// Opens a session of the graph and checks it against the role's contract. The path returned
+    /// is the bundle's file; the flag says whether the session came from the cached graph.
     fn open_checked(
         &self,
         rt: &ort_env::Runtime,
         label: &str,
         spec: &GraphSpec,
         options: &LoadOptions,
-    ) -> std::result::Result<(PathBuf, Session), Vec<Problem>> {
+        opening: Opening<'_>,
+    ) -> std::result::Result<(PathBuf, Session, bool), Vec<Problem>> {
         let path = self
             .file_path(&spec.file)
             .map_err(|e| vec![self.problem(Some(label), Some(&spec.file), e)])?;
@@ -472,13 +502,42 @@ impl Bundle {
             .intra_threads
             .or(spec.intra_threads)
             .unwrap_or(DEFAULT_INTRA_THREADS);
-        let session = open_session(rt, &path, spec.optimization_level, threads).map_err(|e| {
+        let cannot_load = |e: Error| {
             vec![self.problem(
                 Some(label),
                 Some(&spec.file),
                 format!("ONNX Runtime cannot load the graph: {e}"),
             )]
-        })?;
+        };
+        let from_cache = matches!(opening, Opening::Cached(_));
+        let session = match opening {
+            // Optimised already: ONNX Runtime only has to read it.
+            Opening::Cached(cached) => {
+                open_session(rt, cached, Some(OptimizationLevel::Disable), threads, None)
+            }
+            Opening::Source(Some(slot), stamp) => match slot.scratch() {
+                Some(scratch) => {
+                    let saved =
+                        open_session(rt, &path, spec.optimization_level, threads, Some(&scratch));
+                    match saved {
+                        Ok(session) => {
+                            // Best effort: a cache that cannot be written costs only the time.
+                            let _ = slot.commit(&scratch, stamp);
+                            Ok(session)
+                        }
+                        Err(_) => {
+                            let _ = std::fs::remove_file(&scratch);
+                            open_session(rt, &path, spec.optimization_level, threads, None)
+                        }
+                    }
+                }
+                None => open_session(rt, &path, spec.optimization_level, threads, None),
+            },
+            Opening::Source(None, _) => {
+                open_session(rt, &path, spec.optimization_level, threads, None)
+            }
+        }
+        .map_err(cannot_load)?;
         let mut problems = Vec::new();
         let inputs: Vec<GraphTensor> = session
             .inputs()
@@ -497,7 +556,7 @@ impl Bundle {
             problems.push(self.problem(Some(label), Some(&spec.file), format!("graph: {v}")));
         }
         if problems.is_empty() {
-            Ok((path, session))
+            Ok((path, session, from_cache))
         } else {
             Err(problems)
         }
@@ -505,12 +564,16 @@ impl Bundle {
 
     /// Verifies the bundle and opens one session per selected graph.
     ///
-    /// The files are hashed on a helper thread one graph ahead of the opening: a graph is handed
-    /// to ONNX Runtime only once its own files have matched their sha256, so what is loaded is
-    /// still only ever verified bytes, but hashing (≈ 1 ms per MB) no longer adds to start-up.
-    /// Any verification problem stops the opening and is reported as before, with every file's.
-    /// Once every file has matched, the helper also parses the tokenizers of the loaded roles
-    /// (≈ 30 ms for MiniLM's), which the encoders then take instead of parsing them again.
+    /// The files are hashed on a helper thread, started before ONNX Runtime is loaded and one
+    /// graph ahead of the opening: a graph is handed to ONNX Runtime only once its own files have
+    /// matched their sha256, so what is loaded is still only ever verified bytes, but hashing
+    /// (≈ 1 ms per MB) no longer adds to start-up. A graph the graph cache has
+    /// ([`crate::graph_cache`]) is opened from its optimised copy once that copy has matched the
+    /// sha256 recorded with it; the bundle's file is then hashed too unless the cache remembers
+    /// it unchanged since it was. Any verification problem stops the opening and is reported as
+    /// before, with every file's. Once every file has matched, the helper also parses the
+    /// tokenizers of the loaded roles (≈ 30 ms for MiniLM's), which the encoders then take instead
+    /// of parsing them again.
     pub fn load(self, options: &LoadOptions) -> Result<LoadedBundle> {
         let (choices, mut selection) = self.chosen_graphs(options);
         let mut problems = self.check_manifest();
@@ -519,17 +582,44 @@ impl Bundle {
             problems.append(&mut selection);
             return Err(self.invalid(problems));
         }
-        let rt = ort_env::runtime(options.ort_library.as_deref())?;
-        let (this, list) = (&self, &choices);
-        let (graphs, verified, opened, parsed) = std::thread::scope(|scope| {
-            // Per graph, in order: whether its files matched (the problems are in the join).
-            let (tx, rx) = std::sync::mpsc::channel::<bool>();
+        // Known before ONNX Runtime is loaded, so that hashing starts at once.
+        let ort_version = ort_env::library_version_for(options.ort_library.as_deref());
+        let slots: Vec<Option<CacheSlot>> = choices
+            .iter()
+            .map(|c| self.cache_slot(ort_version.as_deref(), &c.spec, options))
+            .collect();
+        let (this, list, slots) = (&self, &choices, &slots);
+        let (runtime, graphs, verified, opened, parsed) = std::thread::scope(|scope| {
+            // Per graph, in order: what may be opened (the problems are in the join).
+            let (tx, rx) = std::sync::mpsc::channel::<Verified>();
             let hasher = scope.spawn(move || {
                 let mut all = Vec::new();
-                for c in list {
+                for (c, slot) in list.iter().zip(slots) {
+                    // Stamped before it is read: a change while it is hashed makes a new stamp.
+                    let stamp = slot
+                        .as_ref()
+                        .and_then(|_| this.file_path(&c.spec.file).ok())
+                        .and_then(|p| SourceStamp::of(&p));
+                    let hit = slot.as_ref().and_then(|s| s.lookup(stamp.as_ref()));
+                    if let Some(h) = hit.as_ref().filter(|h| h.source_unchanged) {
+                        let _ = tx.send(Verified::Cached(h.graph.clone()));
+                        continue;
+                    }
+                    // Otherwise the bundle's file is hashed, cache or not, so a file that no
+                    // longer matches its pin is reported as it would be without the cache.
                     let mut p = Vec::new();
                     this.check_graph_files(&c.role, c.variant.as_deref(), &c.spec, &mut p);
-                    let _ = tx.send(p.is_empty());
+                    let verified = match (p.is_empty(), hit) {
+                        (false, _) => Verified::Failed,
+                        (true, Some(h)) => {
+                            if let (Some(slot), Some(stamp)) = (slot, &stamp) {
+                                slot.remember(stamp);
+                            }
+                            Verified::Cached(h.graph)
+                        }
+                        (true, None) => Verified::Source(stamp),
+                    };
+                    let _ = tx.send(verified);
                     all.append(&mut p);
                 }
                 this.check_support_files(&mut all);
@@ -554,15 +644,29 @@ impl Bundle {
                 }
                 (all, parsed)
             });
+            let runtime = ort_env::runtime(options.ort_library.as_deref());
             let mut graphs = BTreeMap::new();
             let mut opened = Vec::new();
-            for choice in list {
-                // A closed channel means the hasher stopped early; its join reports why.
-                if rx.recv() != Ok(true) {
+            for (choice, slot) in list.iter().zip(slots) {
+                let Ok(rt) = runtime else {
                     break;
-                }
-                match this.open_checked(rt, &choice.role, &choice.spec, options) {
-                    Ok((path, session)) => {
+                };
+                // A closed channel means the hasher stopped early; its join reports why.
+                let (from, stamp) = match rx.recv() {
+                    Ok(Verified::Source(stamp)) => (None, stamp),
+                    Ok(Verified::Cached(path)) => (Some(path), None),
+                    Ok(Verified::Failed) | Err(_) => break,
+                };
+                let open =
+                    |opening| this.open_checked(rt, &choice.role, &choice.spec, options, opening);
+                let source = Opening::Source(slot.as_ref(), stamp.as_ref());
+                let opening = match &from {
+                    // A cached graph ONNX Runtime refuses is replaced from the verified source.
+                    Some(cached) => open(Opening::Cached(cached)).or_else(|_| open(source)),
+                    None => open(source),
+                };
+                match opening {
+                    Ok((path, session, from_cache)) => {
                         graphs.insert(
                             choice.role.clone(),
                             Arc::new(LoadedGraph {
@@ -570,6 +674,7 @@ impl Bundle {
                                 variant: choice.variant.clone(),
                                 spec: choice.spec.clone(),
                                 path,
+                                cached: from.filter(|_| from_cache),
                                 session: Mutex::new(session),
                             }),
                         );
@@ -585,12 +690,14 @@ impl Bundle {
                 );
                 (vec![problem], BTreeMap::new())
             });
-            (graphs, verified, opened, parsed)
+            (runtime, graphs, verified, opened, parsed)
         });
-        for p in [verified, opened] {
-            if !p.is_empty() {
-                return Err(self.invalid(p));
-            }
+        if !verified.is_empty() {
+            return Err(self.invalid(verified));
+        }
+        runtime?;
+        if !opened.is_empty() {
+            return Err(self.invalid(opened));
         }
         Ok(LoadedBundle {
             bundle: self,
@@ -632,14 +739,15 @@ impl Bundle {
             return Err(self.invalid(problems));
         }
         let rt = ort_env::runtime(options.ort_library.as_deref())?;
-        let (path, session) = self
-            .open_checked(rt, &label, spec, options)
+        let (path, session, _) = self
+            .open_checked(rt, &label, spec, options, Opening::Source(None, None))
             .map_err(|p| self.invalid(p))?;
         Ok(LoadedGraph {
             role: role.into(),
             variant: variant.map(str::to_string),
             spec: spec.clone(),
             path,
+            cached: None,
             session: Mutex::new(session),
         })
     }
@@ -688,12 +796,14 @@ impl LoadedBundle {
     }
 }
 
-/// Opens one ONNX Runtime session with aeronav's session options.
+/// Opens one ONNX Runtime session with aeronav's session options; with `save_optimized`, ONNX
+/// Runtime also writes the graph as it optimised it to that file.
 pub fn open_session(
     rt: &ort_env::Runtime,
     path: &Path,
     level: Option<OptimizationLevel>,
     intra_threads: usize,
+    save_optimized: Option<&Path>,
 ) -> Result<Session> {
     let level = match level.unwrap_or(OptimizationLevel::All) {
         OptimizationLevel::Disable => GraphOptimizationLevel::Disable,
@@ -717,9 +827,34 @@ pub fn open_session(
             .with_independent_thread_pool()
             .map_err(|e| Error::ort(ctx(), e))?;
     }
+    if let Some(out) = save_optimized {
+        builder = builder
+            .with_optimized_model_path(out)
+            .map_err(|e| Error::ort(ctx(), e))?;
+    }
     builder
         .commit_from_file(path)
         .map_err(|e| Error::ort(ctx(), e))
+}
+
+/// What the hasher found a graph's files to be, in [`Bundle::load`].
+enum Verified {
+    /// The bundle's files matched their sha256; the stamp of the graph file, taken before it was
+    /// hashed, when the graph has a cache slot.
+    Source(Option<SourceStamp>),
+    /// The graph cache's copy matched the sha256 it was recorded with.
+    Cached(PathBuf),
+    /// A problem, which the hasher reports.
+    Failed,
+}
+
+/// Which file a session is opened from.
+enum Opening<'a> {
+    /// The bundle's graph, writing its optimised form to the cache slot when there is one (with
+    /// the stamp of the file that was hashed).
+    Source(Option<&'a CacheSlot>, Option<&'a SourceStamp>),
+    /// A verified optimised graph from the cache.
+    Cached(&'a Path),
 }
 
 /// `role` or `role (variant v)`, as problems name a graph.

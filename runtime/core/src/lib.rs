@@ -11,6 +11,7 @@ pub mod dialogue;
 pub mod encoders;
 pub mod error;
 pub mod generate;
+pub mod graph_cache;
 pub mod image;
 pub mod manifest;
 pub mod navigator;

@@ -142,6 +142,16 @@ pub fn runtime(explicit: Option<&Path>) -> Result<&'static Runtime> {
     }))
 }
 
+/// The version of the library [`runtime`] loads (or has loaded), without loading it; `None` when
+/// there is none to load, which [`runtime`] then reports.
+pub fn library_version_for(explicit: Option<&Path>) -> Option<String> {
+    if let Some(rt) = RUNTIME.get() {
+        return Some(rt.version.clone());
+    }
+    let (_, path) = resolve_library(explicit).ok()?;
+    library_version(&path)
+}
+
 /// The version is the library's own answer when it is loaded; the file name is what we can report
 /// otherwise.
 fn library_version(path: &Path) -> Option<String> {
