@@ -10,7 +10,7 @@ use crate::child::ColdSample;
 use crate::graphs::{GenerationResult, VisionTiming};
 use crate::hardware::{Bandwidth, Machine};
 use crate::python::Parity;
-use crate::stats::{StageKind, StepSummary};
+use crate::stats::{ratio, StageKind, StepSummary};
 
 pub const REPORT_SCHEMA: u32 = 1;
 
@@ -127,7 +127,13 @@ pub struct ColdSummary {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct ColdStartResult {
     pub steps_replayed: usize,
+    /// With the graph cache warm (aeronav's default): the graphs as ONNX Runtime optimised them
+    /// in an earlier process.
     pub aeronav: ColdSummary,
+    /// The same children with `AERONAV_GRAPH_CACHE=off`: every graph optimised at opening, as
+    /// the Python reference does.
+    #[serde(default)]
+    pub aeronav_no_graph_cache: Option<ColdSummary>,
     pub python: Option<ColdSummary>,
     pub cold_start_ratio: Option<f64>,
     pub peak_rss_ratio: Option<f64>,
@@ -372,16 +378,30 @@ impl Report {
                 )
             };
             let _ = writeln!(s, "{}", row("aeronav", &c.aeronav));
+            if let Some(n) = &c.aeronav_no_graph_cache {
+                let _ = writeln!(s, "{}", row("aeronav, graph cache off", n));
+            }
             if let Some(p) = &c.python {
                 let _ = writeln!(s, "{}", row("Python reference", p));
             }
             let _ = writeln!(
                 s,
-                "\nRatios aeronav / Python: cold start {}, peak RSS {}. aeronav verifies the sha256 of the files it loads (each before ONNX Runtime reads it): {:.0} ms of hashing (page cache warm), on a helper thread beside the opening.",
+                "\nRatios aeronav / Python: cold start {}, peak RSS {}. aeronav opens the graphs as ONNX Runtime optimised them for this machine in an earlier process (its graph cache, warm here; the Python reference optimises them at every start, as aeronav does with the cache off). aeronav verifies the sha256 of the files it loads (each before ONNX Runtime reads it): {:.0} ms of hashing (page cache warm), on a helper thread beside the opening.",
                 opt(c.cold_start_ratio, 2),
                 opt(c.peak_rss_ratio, 2),
                 c.aeronav_bundle_verify_ms
             );
+            if let (Some(n), Some(p)) = (&c.aeronav_no_graph_cache, &c.python) {
+                let _ = writeln!(
+                    s,
+                    "With the graph cache off, aeronav / Python: cold start {}, peak RSS {}.",
+                    opt(
+                        ratio(Some(n.first_decision_ms), Some(p.first_decision_ms)),
+                        2
+                    ),
+                    opt(ratio(n.peak_rss_mib, p.peak_rss_mib), 2)
+                );
+            }
         }
         let _ = writeln!(s, "\n### The issue's targets\n");
         let _ = writeln!(s, "| target | measured | goal | met |");

@@ -27,7 +27,7 @@ use crate::report::{
     ColdStartResult, ColdSummary, DecoderBound, HistorySeries, PipelineResult, Report, Target,
     VisionGraphResult, VisionResult, REPORT_SCHEMA,
 };
-use crate::stats::{median, StepSummary, StepTiming};
+use crate::stats::{median, ratio, StepSummary, StepTiming};
 
 /// History lengths the report lists.
 pub const HISTORY_POINTS: [usize; 4] = [1, 10, 50, 100];
@@ -124,13 +124,6 @@ fn per_step_medians(reps: &[Vec<StepTiming>]) -> Vec<f64> {
             median(&v)
         })
         .collect()
-}
-
-fn ratio(a: Option<f64>, b: Option<f64>) -> Option<f64> {
-    match (a, b) {
-        (Some(a), Some(b)) if b > 0.0 => Some(a / b),
-        _ => None,
-    }
 }
 
 fn target(name: String, value: Option<f64>, goal: &str, ok: impl Fn(f64) -> bool) -> Target {
@@ -321,20 +314,26 @@ fn cold_start(
             "cold", "--dump", &dump_s, "--steps", &steps, "--bundle", &bundle,
         ])
     };
+    let uncached_cmd = || {
+        let mut c = aeronav_cmd();
+        c.env(aeronav_core::graph_cache::GRAPH_CACHE_ENV, "off");
+        c
+    };
     let stderr = opts.out_dir.join("cold-start-stderr.txt");
-    log("cold start: one untimed child each (page cache), then the timed ones");
+    log("cold start: one untimed child each (page cache, graph cache), then the timed ones");
     child::measure(aeronav_cmd(), &stderr)?;
     if let Some(r) = reference {
         child::measure(python_cmd(r), &stderr)?;
     }
-    let (mut ours, mut theirs) = (Vec::new(), Vec::new());
+    let (mut ours, mut uncached, mut theirs) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..plan.cold_reps.max(1) {
         ours.push(child::measure(aeronav_cmd(), &stderr)?);
+        uncached.push(child::measure(uncached_cmd(), &stderr)?);
         if let Some(r) = reference {
             theirs.push(child::measure(python_cmd(r), &stderr)?);
         }
     }
-    for s in ours.iter().chain(&theirs) {
+    for s in ours.iter().chain(&uncached).chain(&theirs) {
         crate::replay::require_no_mismatch("cold-start child", &s.mismatches)?;
     }
     // What the child's navigator hashes when it opens: the files of the graphs it loads.
@@ -366,6 +365,7 @@ fn cold_start(
             python.as_ref().and_then(|p| p.peak_rss_mib),
         ),
         aeronav,
+        aeronav_no_graph_cache: Some(cold_summary(uncached)),
         python,
         aeronav_bundle_verify_ms: verify_ms,
     })

@@ -125,6 +125,13 @@ fn rows(runs: &[Run]) -> Vec<Row> {
     add("cold start, aeronav (ms)", 0, &|r| {
         r.cold_start.as_ref().map(|c| c.aeronav.first_decision_ms)
     });
+    add("cold start, aeronav, graph cache off (ms)", 0, &|r| {
+        r.cold_start.as_ref().and_then(|c| {
+            c.aeronav_no_graph_cache
+                .as_ref()
+                .map(|n| n.first_decision_ms)
+        })
+    });
     add("cold start, Python reference (ms)", 0, &|r| {
         r.cold_start
             .as_ref()
@@ -132,6 +139,13 @@ fn rows(runs: &[Run]) -> Vec<Row> {
     });
     add("peak RSS, aeronav (MiB)", 0, &|r| {
         r.cold_start.as_ref().and_then(|c| c.aeronav.peak_rss_mib)
+    });
+    add("peak RSS, aeronav, graph cache off (MiB)", 0, &|r| {
+        r.cold_start.as_ref().and_then(|c| {
+            c.aeronav_no_graph_cache
+                .as_ref()
+                .and_then(|n| n.peak_rss_mib)
+        })
     });
     add("peak RSS, Python reference (MiB)", 0, &|r| {
         r.cold_start
