@@ -45,18 +45,38 @@ def images(dumps: list[str]) -> list[str]:
     return files
 
 
+def quantize(fp32_path: Path, out: Path, calibration: list[str], pp: dict) -> None:
+    from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType,
+                                          quantize_static)
+    from onnxruntime.quantization.shape_inference import quant_pre_process
+
+    class Reader(CalibrationDataReader):
+        def __init__(self):
+            self.files = iter(calibration)
+
+        def get_next(self):
+            f = next(self.files, None)
+            return None if f is None else {"pixel_values": ref.preprocess(np.load(f), pp)[None]}
+
+    pre = out.with_name("pre.onnx")
+    quant_pre_process(str(fp32_path), str(pre), skip_symbolic_shape=True)
+    quantize_static(str(pre), str(out), Reader(), quant_format=QuantFormat.QDQ, per_channel=True,
+                    activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
+                    calibrate_method=CalibrationMethod.MinMax)
+
+
 def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--bundle", type=Path, default=ROOT / "models" / "default")
     parser.add_argument("--calibrate", nargs="+", required=True)
     parser.add_argument("--evaluate", nargs="+", required=True)
     parser.add_argument("--rounds", type=int, default=30)
+    # Internal: the quantisation runs in a child process, since its calibration sessions need
+    # per-session thread pools and the timing below wants aeronav's global pool.
+    parser.add_argument("--quantize-into", type=Path, help=argparse.SUPPRESS)
     args = parser.parse_args()
     import onnxruntime as ort
     from onnxruntime.capi import _pybind_state
-    from onnxruntime.quantization import (CalibrationDataReader, CalibrationMethod, QuantFormat, QuantType,
-                                          quantize_static)
-    from onnxruntime.quantization.shape_inference import quant_pre_process
 
     manifest = json.loads((args.bundle / "manifest.json").read_text())
     spec = manifest["graphs"]["vision"]
@@ -67,23 +87,17 @@ def main() -> int:
         print("vision_int8: no .npy images in the dumps given", file=sys.stderr)
         return 2
 
-    class Reader(CalibrationDataReader):
-        def __init__(self):
-            self.files = iter(calibration)
-
-        def get_next(self):
-            f = next(self.files, None)
-            return None if f is None else {"pixel_values": ref.preprocess(np.load(f), pp)[None]}
-
+    fp32_path = args.bundle / spec["file"]
+    if args.quantize_into:
+        quantize(fp32_path, args.quantize_into, calibration, pp)
+        return 0
     _pybind_state.set_global_thread_pool_sizes(2, 1)
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        fp32_path = args.bundle / spec["file"]
-        quant_pre_process(str(fp32_path), str(tmp / "pre.onnx"), skip_symbolic_shape=True)
         int8_path = tmp / "vision_int8.onnx"
-        quantize_static(str(tmp / "pre.onnx"), str(int8_path), Reader(), quant_format=QuantFormat.QDQ,
-                        per_channel=True, activation_type=QuantType.QUInt8, weight_type=QuantType.QInt8,
-                        calibrate_method=CalibrationMethod.MinMax)
+        subprocess.run([sys.executable, __file__, "--bundle", str(args.bundle), "--calibrate", *args.calibrate,
+                        "--evaluate", *args.evaluate, "--quantize-into", str(int8_path)], check=True,
+                       stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         print(f"calibrated on {len(calibration)} images; int8 graph {int8_path.stat().st_size / 1e6:.1f} MB, "
               f"fp32 {fp32_path.stat().st_size / 1e6:.1f} MB")
 
