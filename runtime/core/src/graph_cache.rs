@@ -154,7 +154,7 @@ impl CacheSlot {
             source_sha256,
             ort_version,
             &level,
-            &cpu_signature(),
+            cpu_signature(),
         ] {
             h.update(part.as_bytes());
             h.update([0]);
@@ -296,8 +296,14 @@ fn evict(dir: &Path, limit: u64, keep: &Path) {
     }
 }
 
-/// What ONNX Runtime's rewrite may depend on in the CPU: its model and feature flags.
-fn cpu_signature() -> String {
+/// What ONNX Runtime's rewrite may depend on in the CPU: its model and feature flags (read once
+/// per process).
+fn cpu_signature() -> &'static str {
+    static SIGNATURE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    SIGNATURE.get_or_init(read_cpu_signature)
+}
+
+fn read_cpu_signature() -> String {
     let mut out = std::env::consts::ARCH.to_string();
     if let Ok(info) = std::fs::read_to_string("/proc/cpuinfo") {
         // The first processor's lines are enough: the cores of one machine are alike.
