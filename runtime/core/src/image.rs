@@ -82,62 +82,137 @@ pub fn preprocess_into(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut Vec<
 }
 
 /// [`preprocess_into`] into a slice of exactly 3 × width × height values (one image of a batch).
+///
+/// The arithmetic is the per-pixel rule's, operation for operation (the tests compare the bits),
+/// arranged so that each output row is a few contiguous loops: the bilinear filter's taps are
+/// computed once per column, and each source row is mixed along x once and kept for the next
+/// output row that reads it.
 pub fn preprocess_to(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32]) {
     let (w, h) = (pp.width as usize, pp.height as usize);
     let plane = w * h;
     assert_eq!(out.len(), 3 * plane, "preprocess_to: output slice length");
     let inv_std = [1.0 / pp.std[0], 1.0 / pp.std[1], 1.0 / pp.std[2]];
+    let mean = pp.mean;
     let (r_out, rest) = out.split_at_mut(plane);
     let (g_out, b_out) = rest.split_at_mut(plane);
-    let mut put = |i: usize, v: [f32; 3]| {
-        r_out[i] = (v[0] - pp.mean[0]) * inv_std[0];
-        g_out[i] = (v[1] - pp.mean[1]) * inv_std[1];
-        b_out[i] = (v[2] - pp.mean[2]) * inv_std[2];
-    };
     let row = |y: usize| &img.data[y * img.stride..y * img.stride + img.width * 3];
-    let rgb = |r: &[u8], x: usize| [r[3 * x] as f32, r[3 * x + 1] as f32, r[3 * x + 2] as f32];
+    let out_rows = r_out
+        .chunks_exact_mut(w.max(1))
+        .zip(g_out.chunks_exact_mut(w.max(1)))
+        .zip(b_out.chunks_exact_mut(w.max(1)))
+        .take(h);
     if img.width == w && img.height == h {
         // Same size: both filters sample each pixel exactly (bilinear weights are 1 and 0).
-        for y in 0..h {
-            for (x, p) in row(y).chunks_exact(3).enumerate() {
-                put(y * w + x, [p[0] as f32, p[1] as f32, p[2] as f32]);
+        for (y, ((r, g), b)) in out_rows.enumerate() {
+            let pixels = row(y).chunks_exact(3);
+            for (((p, r), g), b) in pixels.zip(r).zip(g.iter_mut()).zip(b.iter_mut()) {
+                *r = (p[0] as f32 - mean[0]) * inv_std[0];
+                *g = (p[1] as f32 - mean[1]) * inv_std[1];
+                *b = (p[2] as f32 - mean[2]) * inv_std[2];
             }
         }
         return;
     }
     let sx = img.width as f32 / w as f32;
     let sy = img.height as f32 / h as f32;
-    match pp.resize_filter {
+    SCRATCH.with_borrow_mut(|scratch| match pp.resize_filter {
         ResizeFilter::Nearest => {
-            for y in 0..h {
+            scratch.columns.clear();
+            scratch
+                .columns
+                .extend((0..w).map(|x| 3 * (((x as f32 + 0.5) * sx) as usize).min(img.width - 1)));
+            for (y, ((r, g), b)) in out_rows.enumerate() {
                 let src = row((((y as f32 + 0.5) * sy) as usize).min(img.height - 1));
-                for x in 0..w {
-                    let nx = (((x as f32 + 0.5) * sx) as usize).min(img.width - 1);
-                    put(y * w + x, rgb(src, nx));
+                for (((&c, r), g), b) in scratch
+                    .columns
+                    .iter()
+                    .zip(r)
+                    .zip(g.iter_mut())
+                    .zip(b.iter_mut())
+                {
+                    *r = (src[c] as f32 - mean[0]) * inv_std[0];
+                    *g = (src[c + 1] as f32 - mean[1]) * inv_std[1];
+                    *b = (src[c + 2] as f32 - mean[2]) * inv_std[2];
                 }
             }
         }
         ResizeFilter::Bilinear => {
-            for y in 0..h {
+            scratch.taps.clear();
+            scratch.taps.extend((0..w).map(|x| {
+                let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (img.width - 1) as f32);
+                let (x0, tx) = (fx.floor() as usize, fx - fx.floor());
+                (3 * x0, 3 * (x0 + 1).min(img.width - 1), tx)
+            }));
+            let Scratch { taps, mixed, .. } = scratch;
+            for m in mixed.iter_mut() {
+                m.row = usize::MAX;
+                m.values.resize(3 * w, 0.0);
+            }
+            for (y, ((r, g), b)) in out_rows.enumerate() {
                 let fy = ((y as f32 + 0.5) * sy - 0.5).clamp(0.0, (img.height - 1) as f32);
                 let (y0, ty) = (fy.floor() as usize, fy - fy.floor());
-                let (r0, r1) = (row(y0), row((y0 + 1).min(img.height - 1)));
-                for x in 0..w {
-                    let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (img.width - 1) as f32);
-                    let (x0, tx) = (fx.floor() as usize, fx - fx.floor());
-                    let x1 = (x0 + 1).min(img.width - 1);
-                    let (a, b, c, d) = (rgb(r0, x0), rgb(r0, x1), rgb(r1, x0), rgb(r1, x1));
-                    let mut v = [0.0f32; 3];
-                    for k in 0..3 {
-                        let top = a[k] * (1.0 - tx) + b[k] * tx;
-                        let bottom = c[k] * (1.0 - tx) + d[k] * tx;
-                        v[k] = top * (1.0 - ty) + bottom * ty;
+                let y1 = (y0 + 1).min(img.height - 1);
+                // Slot 0 holds row y0 and slot 1 row y1; rows only move down the image.
+                if mixed[0].row != y0 {
+                    if mixed[1].row == y0 {
+                        mixed.swap(0, 1);
+                    } else {
+                        mixed[0].mix(y0, row(y0), taps);
                     }
-                    put(y * w + x, v);
+                }
+                if mixed[1].row != y1 {
+                    mixed[1].mix(y1, row(y1), taps);
+                }
+                let (top, bottom) = (&mixed[0].values, &mixed[1].values);
+                for (k, (out, (mean, inv_std))) in [r, g, b]
+                    .into_iter()
+                    .zip(mean.iter().zip(inv_std))
+                    .enumerate()
+                {
+                    let (top, bottom) = (&top[k * w..(k + 1) * w], &bottom[k * w..(k + 1) * w]);
+                    for ((o, &t), &u) in out.iter_mut().zip(top).zip(bottom) {
+                        let v = t * (1.0 - ty) + u * ty;
+                        *o = (v - mean) * inv_std;
+                    }
                 }
             }
         }
+    });
+}
+
+/// Per-thread buffers of [`preprocess_to`], kept so that a step allocates nothing.
+#[derive(Default)]
+struct Scratch {
+    /// Nearest: the byte offset of each output column's source pixel.
+    columns: Vec<usize>,
+    /// Bilinear: per output column, the byte offsets of the two source pixels and the weight.
+    taps: Vec<(usize, usize, f32)>,
+    /// Bilinear: two source rows mixed along x, as planes of red, green, blue.
+    mixed: [MixedRow; 2],
+}
+
+#[derive(Default)]
+struct MixedRow {
+    row: usize,
+    values: Vec<f32>,
+}
+
+impl MixedRow {
+    fn mix(&mut self, y: usize, src: &[u8], taps: &[(usize, usize, f32)]) {
+        let w = taps.len();
+        let (r, rest) = self.values.split_at_mut(w);
+        let (g, b) = rest.split_at_mut(w);
+        for (((&(a, c, tx), r), g), b) in taps.iter().zip(r).zip(g).zip(b) {
+            *r = src[a] as f32 * (1.0 - tx) + src[c] as f32 * tx;
+            *g = src[a + 1] as f32 * (1.0 - tx) + src[c + 1] as f32 * tx;
+            *b = src[a + 2] as f32 * (1.0 - tx) + src[c + 2] as f32 * tx;
+        }
+        self.row = y;
     }
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
 }
 
 #[cfg(test)]
