@@ -510,6 +510,7 @@ impl Bundle {
             )]
         };
         let from_cache = matches!(opening, Opening::Cached(_));
+        let plain = || open_session(rt, &path, spec.optimization_level, threads, None);
         let session = match opening {
             // Optimised already: ONNX Runtime only has to read it.
             Opening::Cached(cached) => {
@@ -517,25 +518,23 @@ impl Bundle {
             }
             Opening::Source(Some(slot), stamp) => match slot.scratch() {
                 Some(scratch) => {
-                    let saved =
-                        open_session(rt, &path, spec.optimization_level, threads, Some(&scratch));
-                    match saved {
+                    match open_session(rt, &path, spec.optimization_level, threads, Some(&scratch))
+                    {
                         Ok(session) => {
                             // Best effort: a cache that cannot be written costs only the time.
                             let _ = slot.commit(&scratch, stamp);
                             Ok(session)
                         }
+                        // ONNX Runtime could not write the file: open as without the cache.
                         Err(_) => {
                             let _ = std::fs::remove_file(&scratch);
-                            open_session(rt, &path, spec.optimization_level, threads, None)
+                            plain()
                         }
                     }
                 }
-                None => open_session(rt, &path, spec.optimization_level, threads, None),
+                None => plain(),
             },
-            Opening::Source(None, _) => {
-                open_session(rt, &path, spec.optimization_level, threads, None)
-            }
+            Opening::Source(None, _) => plain(),
         }
         .map_err(cannot_load)?;
         let mut problems = Vec::new();

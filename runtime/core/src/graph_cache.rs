@@ -236,6 +236,7 @@ impl CacheSlot {
     /// Makes the graph ONNX Runtime wrote to `scratch` the entry. Readers check the record's
     /// sha256 against the file, so an entry caught half-replaced by another process is only
     /// ever skipped, never used.
+    ///
     /// `source` is the stamp of the bundle's file taken before it was hashed.
     pub(crate) fn commit(
         &self,
@@ -265,14 +266,27 @@ impl CacheSlot {
 }
 
 /// Removes the least recently used entries until the cache holds at most `limit` bytes; `keep`
-/// (the record just written) stays.
+/// (the record just written) stays. Scratch files an hour old are left over from processes that
+/// ended while writing, and go too.
 fn evict(dir: &Path, limit: u64, keep: &Path) {
     let Ok(listing) = std::fs::read_dir(dir) else {
         return;
     };
-    let mut entries: Vec<(std::time::SystemTime, PathBuf, u64)> = listing
-        .filter_map(|e| e.ok())
-        .map(|e| e.path())
+    let paths: Vec<PathBuf> = listing.filter_map(|e| e.ok()).map(|e| e.path()).collect();
+    let hour_ago = std::time::SystemTime::now() - std::time::Duration::from_secs(3600);
+    for p in paths
+        .iter()
+        .filter(|p| p.extension().is_some_and(|x| x == "tmp"))
+    {
+        if std::fs::metadata(p)
+            .and_then(|m| m.modified())
+            .is_ok_and(|t| t < hour_ago)
+        {
+            let _ = std::fs::remove_file(p);
+        }
+    }
+    let mut entries: Vec<(std::time::SystemTime, PathBuf, u64)> = paths
+        .into_iter()
         .filter(|p| p.extension().is_some_and(|x| x == "json"))
         .filter_map(|record| {
             let used = std::fs::metadata(&record).and_then(|m| m.modified()).ok()?;
@@ -369,8 +383,18 @@ mod tests {
             f.set_modified(now - std::time::Duration::from_secs(60 * i))
                 .unwrap();
         }
+        // A scratch file of a process that ended while writing, and one being written now.
+        let stale = dir.join(".9.onnx.1-0.tmp");
+        let fresh = dir.join(".9.onnx.2-0.tmp");
+        for (p, age) in [(&stale, 7200), (&fresh, 0)] {
+            std::fs::write(p, [0u8; 10]).unwrap();
+            let f = std::fs::File::options().append(true).open(p).unwrap();
+            f.set_modified(now - std::time::Duration::from_secs(age))
+                .unwrap();
+        }
         // The oldest is the one just written: it stays whatever its time.
         evict(&dir, 300, &dir.join("4.json"));
+        let scratch_left = (stale.exists(), fresh.exists());
         let left: Vec<bool> = (0..5)
             .map(|i| dir.join(format!("{i}.onnx")).exists())
             .collect();
@@ -380,6 +404,7 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
         assert_eq!(left, [true, true, false, false, true]);
         assert_eq!(records, left);
+        assert_eq!(scratch_left, (false, true));
     }
 
     #[test]
