@@ -57,7 +57,7 @@ impl GraphCache {
             GraphCache::Off => None,
             GraphCache::Dir(d) => Some(d.clone()),
             GraphCache::Default => match std::env::var_os(GRAPH_CACHE_ENV) {
-                Some(v) if v == "off" || v == "0" => None,
+                Some(v) if v == "off" => None,
                 Some(v) if !v.is_empty() => Some(PathBuf::from(v)),
                 _ => Some(crate::paths::cache_dir().join("optimized-graphs")),
             },
