@@ -44,6 +44,11 @@ INTRA_OP_SPINNING = "1"
 # (runtime/core/src/ort_env.rs, bundle.rs open_session). `--per-session-pools` gives every session
 # its own pool (ONNX Runtime's default, aeronav before the shared pool), for experiments.
 GLOBAL_POOL = True
+# The reference encodes the map's images (the global view and the tiles) as one batch, the natural
+# way in numpy. aeronav encodes them one per vision call by default
+# (`pipelines.aerialvla.map_images_per_call`), which keeps ONNX Runtime's activation memory to one
+# image's; `--map-images-per-call N` makes the reference do the same, to compare like with like.
+MAP_IMAGES_PER_CALL = None
 
 
 # ----------------------------------------------------------------------------------------------
@@ -143,9 +148,13 @@ class VisionEncoder:
         self.pp = spec["preprocess"]
         self.projector, _ = bundle.session("projector")
 
-    def encode(self, images):
+    def encode(self, images, per_call=None):
         pixels = np.stack([preprocess(im, self.pp) for im in images])
-        (tokens,) = self.vision.run(["tokens"], {"pixel_values": pixels})
+        n = per_call or len(images)
+        tokens = np.concatenate([
+            self.vision.run(["tokens"], {"pixel_values": pixels[i:i + n]})[0]
+            for i in range(0, len(images), n)
+        ])
         (emb,) = self.projector.run(["embeddings"], {"features": tokens})
         return emb
 
@@ -609,7 +618,7 @@ class AerialVla:
         tm.lap("vision")
         tiles, (rows, cols), global_view, gfw = self.hstf.step(view, pose)
         tm.lap("hstf")
-        encoded = self.map_encoder.encode([global_view, *tiles])
+        encoded = self.map_encoder.encode([global_view, *tiles], MAP_IMAGES_PER_CALL)
         tm.lap("map_vision")
         n_img, n_tok, d = encoded.shape
         c = math.isqrt(n_tok)
@@ -1077,7 +1086,7 @@ def cmd_peak(args):
 
 
 def main(argv=None):
-    global INTRA_OP_SPINNING, GLOBAL_POOL
+    global INTRA_OP_SPINNING, GLOBAL_POOL, MAP_IMAGES_PER_CALL
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd", required=True)
     r = sub.add_parser("replay")
@@ -1105,7 +1114,14 @@ def main(argv=None):
                                 "(the default, as aeronav)")
         pools.add_argument("--per-session-pools", dest="global_pool", action="store_false",
                            help="an intra-op pool per session (ONNX Runtime's default)")
+        sp.add_argument("--map-images-per-call", dest="map_images_per_call", type=int,
+                        default=MAP_IMAGES_PER_CALL,
+                        help="encode the AerialVLA map's images in vision calls of at most N "
+                             "(default: all in one call)")
     args = p.parse_args(argv)
+    MAP_IMAGES_PER_CALL = getattr(args, "map_images_per_call", MAP_IMAGES_PER_CALL)
+    if MAP_IMAGES_PER_CALL is not None and MAP_IMAGES_PER_CALL < 1:
+        p.error(f"--map-images-per-call: expected an integer >= 1, found {MAP_IMAGES_PER_CALL}")
     INTRA_OP_SPINNING = getattr(args, "spinning", INTRA_OP_SPINNING)
     GLOBAL_POOL = getattr(args, "global_pool", GLOBAL_POOL)
     if GLOBAL_POOL:

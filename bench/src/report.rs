@@ -135,6 +135,10 @@ pub struct ColdStartResult {
     #[serde(default)]
     pub aeronav_no_graph_cache: Option<ColdSummary>,
     pub python: Option<ColdSummary>,
+    /// The reference with `--map-images-per-call 1`: the AerialVLA map's images encoded one per
+    /// vision call, as aeronav does by default (the reference's own way is one batch).
+    #[serde(default)]
+    pub python_map_one_image_per_call: Option<ColdSummary>,
     pub cold_start_ratio: Option<f64>,
     pub peak_rss_ratio: Option<f64>,
     /// sha256 of the files the AerialVLA navigator loads, asking off (what `Bundle::load` does
@@ -384,6 +388,13 @@ impl Report {
             if let Some(p) = &c.python {
                 let _ = writeln!(s, "{}", row("Python reference", p));
             }
+            if let Some(p) = &c.python_map_one_image_per_call {
+                let _ = writeln!(
+                    s,
+                    "{}",
+                    row("Python reference, map images one per vision call", p)
+                );
+            }
             let _ = writeln!(
                 s,
                 "\nRatios aeronav / Python: cold start {}, peak RSS {}. aeronav opens the graphs as ONNX Runtime optimised them for this machine in an earlier process (its graph cache, warm here; the Python reference optimises them at every start, as aeronav does with the cache off). aeronav verifies the sha256 of the files it loads (each before ONNX Runtime reads it): {:.0} ms of hashing (page cache warm), on a helper thread beside the opening.",
@@ -400,6 +411,17 @@ impl Report {
                         2
                     ),
                     opt(ratio(n.peak_rss_mib, p.peak_rss_mib), 2)
+                );
+            }
+            if let Some(p) = &c.python_map_one_image_per_call {
+                let _ = writeln!(
+                    s,
+                    "aeronav encodes the AerialVLA map's images (global view and tiles) one per vision call (`pipelines.aerialvla.map_images_per_call`, default 1), the reference as one batch; against the reference doing the same, aeronav / Python: cold start {}, peak RSS {}.",
+                    opt(
+                        ratio(Some(c.aeronav.first_decision_ms), Some(p.first_decision_ms)),
+                        2
+                    ),
+                    opt(ratio(c.aeronav.peak_rss_mib, p.peak_rss_mib), 2)
                 );
             }
         }

@@ -314,6 +314,20 @@ fn cold_start(
             "cold", "--dump", &dump_s, "--steps", &steps, "--bundle", &bundle,
         ])
     };
+    // The reference as aeronav encodes the map: one image per vision call.
+    let python_per_image_cmd = |r: &Reference| {
+        r.command(&[
+            "cold",
+            "--dump",
+            &dump_s,
+            "--steps",
+            &steps,
+            "--bundle",
+            &bundle,
+            "--map-images-per-call",
+            "1",
+        ])
+    };
     let uncached_cmd = || {
         let mut c = aeronav_cmd();
         c.env(aeronav_core::graph_cache::GRAPH_CACHE_ENV, "off");
@@ -326,14 +340,21 @@ fn cold_start(
         child::measure(python_cmd(r), &stderr)?;
     }
     let (mut ours, mut uncached, mut theirs) = (Vec::new(), Vec::new(), Vec::new());
+    let mut theirs_per_image = Vec::new();
     for _ in 0..plan.cold_reps.max(1) {
         ours.push(child::measure(aeronav_cmd(), &stderr)?);
         uncached.push(child::measure(uncached_cmd(), &stderr)?);
         if let Some(r) = reference {
             theirs.push(child::measure(python_cmd(r), &stderr)?);
+            theirs_per_image.push(child::measure(python_per_image_cmd(r), &stderr)?);
         }
     }
-    for s in ours.iter().chain(&uncached).chain(&theirs) {
+    for s in ours
+        .iter()
+        .chain(&uncached)
+        .chain(&theirs)
+        .chain(&theirs_per_image)
+    {
         crate::replay::require_no_mismatch("cold-start child", &s.mismatches)?;
     }
     // What the child's navigator hashes when it opens: the files of the graphs it loads.
@@ -367,6 +388,7 @@ fn cold_start(
         aeronav,
         aeronav_no_graph_cache: Some(cold_summary(uncached)),
         python,
+        python_map_one_image_per_call: reference.map(|_| cold_summary(theirs_per_image)),
         aeronav_bundle_verify_ms: verify_ms,
     })
 }

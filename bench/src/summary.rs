@@ -137,6 +137,17 @@ fn rows(runs: &[Run]) -> Vec<Row> {
             .as_ref()
             .and_then(|c| c.python.as_ref().map(|p| p.first_decision_ms))
     });
+    add(
+        "cold start, Python reference, map images one per call (ms)",
+        0,
+        &|r| {
+            r.cold_start.as_ref().and_then(|c| {
+                c.python_map_one_image_per_call
+                    .as_ref()
+                    .map(|p| p.first_decision_ms)
+            })
+        },
+    );
     add("peak RSS, aeronav (MiB)", 0, &|r| {
         r.cold_start.as_ref().and_then(|c| c.aeronav.peak_rss_mib)
     });
@@ -152,6 +163,17 @@ fn rows(runs: &[Run]) -> Vec<Row> {
             .as_ref()
             .and_then(|c| c.python.as_ref().and_then(|p| p.peak_rss_mib))
     });
+    add(
+        "peak RSS, Python reference, map images one per call (MiB)",
+        0,
+        &|r| {
+            r.cold_start.as_ref().and_then(|c| {
+                c.python_map_one_image_per_call
+                    .as_ref()
+                    .and_then(|p| p.peak_rss_mib)
+            })
+        },
+    );
     add("fp32 peak, 1024³ MatMul on 2 threads (GFLOP/s)", 0, &|r| {
         r.vision.as_ref().map(|v| v.peak_gflops)
     });

@@ -26,6 +26,21 @@ pub fn tiny_bundle() -> PathBuf {
     bundle("tiny", "bash models/setup.sh --tiny-only")
 }
 
+/// A copy of the tiny bundle in `into`, with its manifest changed by `edit`.
+pub fn tiny_copy(into: &Path, edit: impl FnOnce(&mut serde_json::Value)) -> PathBuf {
+    let src = tiny_bundle();
+    for entry in std::fs::read_dir(&src).unwrap() {
+        let entry = entry.unwrap();
+        std::fs::copy(entry.path(), into.join(entry.file_name())).unwrap();
+    }
+    let path = into.join("manifest.json");
+    let mut manifest: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    edit(&mut manifest);
+    std::fs::write(&path, serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
+    into.to_path_buf()
+}
+
 pub fn default_bundle() -> PathBuf {
     bundle("default", "bash models/setup.sh")
 }

@@ -170,3 +170,31 @@ fn text_encoder_embeddings_are_unit_length_and_distinguish_sentences() {
         "truncated to the tokenizer's max_length"
     );
 }
+
+#[test]
+fn images_encoded_in_smaller_calls_give_the_same_tokens_bit_for_bit() {
+    let loaded = Bundle::open(tiny_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap();
+    let pixels: Vec<Vec<u8>> = (0..5).map(|k| checkerboard(40, 40, k)).collect();
+    let images: Vec<ImageView<'_>> = pixels
+        .iter()
+        .map(|p| ImageView::packed(40, 40, p).unwrap())
+        .collect();
+    let mut one_batch = VisionEncoder::new(&loaded, "vision", true).unwrap();
+    let whole = one_batch.encode_batch(&images).unwrap();
+    assert_eq!(whole.shape, vec![5, 16, 16]);
+    for per_call in [1, 2, 3] {
+        let mut enc = VisionEncoder::new(&loaded, "vision", true)
+            .unwrap()
+            .with_images_per_call(per_call);
+        assert_eq!(
+            enc.encode_batch(&images).unwrap(),
+            whole,
+            "{per_call} image(s) per call"
+        );
+    }
+    let err = one_batch.encode_batch(&[]).unwrap_err().to_string();
+    assert!(err.contains("at least one image"), "{err}");
+}

@@ -6,7 +6,7 @@ use std::sync::Arc;
 
 use aeronav_core::image::ImageView;
 use aeronav_core::navigator::{Action, Navigator, Observation, PipelineKind, Pose};
-use aeronav_tests::{default_bundle, open_navigator as open, tiny_bundle, view_at};
+use aeronav_tests::{default_bundle, open_navigator as open, tiny_bundle, tiny_copy, view_at};
 use serde_json::json;
 
 /// Runs up to `limit` decisions, flying to each MOVE target; returns the decisions.
@@ -243,4 +243,71 @@ fn default_bundle_asks_then_decides_again_at_the_same_step_without_asking_twice(
     assert_eq!(ep.dialogue().turns.len(), 1);
     assert_eq!(ep.dialogue().turns[0].question, *question);
     assert!(ep.dialogue().avdn_text().contains("[QUE]"));
+}
+
+/// The tiny bundle with `pipelines.aerialvla.map_images_per_call` set to `value`.
+fn with_map_images_per_call(
+    into: &std::path::Path,
+    value: serde_json::Value,
+) -> std::path::PathBuf {
+    tiny_copy(into, |m| {
+        m["pipelines"]["aerialvla"]["map_images_per_call"] = value;
+    })
+}
+
+#[test]
+fn aerialvla_decides_the_same_whatever_number_of_map_images_one_vision_call_encodes() {
+    let decide = |bundle: &std::path::Path| -> Vec<String> {
+        let nav = open(
+            bundle,
+            PipelineKind::AerialVla,
+            BTreeMap::from([("decision".into(), json!({"stop_threshold": 1.0}))]),
+        );
+        fly(&nav, 6)
+            .iter()
+            .map(|d| format!("{:?} {:?} {:?}", d.action, d.progress, d.stop_probability))
+            .collect()
+    };
+    // The default, 1, against every image in one call, and 2 (calls of 2, 2 and 1 for a 2 × 2 grid).
+    let default = decide(&tiny_bundle());
+    assert_eq!(default.len(), 6);
+    for per_call in [2, 64] {
+        let tmp = tempfile::tempdir().unwrap();
+        let bundle = with_map_images_per_call(tmp.path(), json!(per_call));
+        assert_eq!(decide(&bundle), default, "{per_call} map images per call");
+    }
+}
+
+#[test]
+fn a_map_images_per_call_of_zero_or_an_unknown_pipeline_parameter_is_refused_naming_the_field() {
+    let open_err = |bundle: &std::path::Path| {
+        let options = aeronav_core::navigator::NavigatorOptions {
+            pipeline: Some(PipelineKind::AerialVla),
+            ..Default::default()
+        };
+        Navigator::open(bundle, options).err().unwrap().to_string()
+    };
+    let tmp = tempfile::tempdir().unwrap();
+    let err = open_err(&with_map_images_per_call(tmp.path(), json!(0)));
+    assert!(
+        err.contains("`pipelines.aerialvla.map_images_per_call`") && err.contains("≥ 1"),
+        "{err}"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let err = open_err(&with_map_images_per_call(tmp.path(), json!("all")));
+    assert!(
+        err.contains("`pipelines.aerialvla.map_images_per_call`")
+            && err.contains("a non-negative integer"),
+        "{err}"
+    );
+    let tmp = tempfile::tempdir().unwrap();
+    let bundle = tiny_copy(tmp.path(), |m| {
+        m["pipelines"]["aerialvla"]["map_image_per_call"] = json!(1);
+    });
+    let err = open_err(&bundle);
+    assert!(
+        err.contains("`pipelines.aerialvla.map_image_per_call`: unknown parameter")
+            && err.contains("map_images_per_call"),
+        "{err}"
+    );
 }

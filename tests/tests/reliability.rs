@@ -15,7 +15,7 @@ use aeronav_core::navigator::{
     Action, Decision, Navigator, NavigatorOptions, Observation, PipelineKind, Pose, QuestionSource,
     Timings,
 };
-use aeronav_tests::{open_navigator as open, tiny_bundle, view_at};
+use aeronav_tests::{open_navigator as open, tiny_bundle, tiny_copy, view_at};
 use serde_json::{json, Value};
 
 fn observation<'a>(pose: Pose, view: &'a [u8], map: &'a [u8]) -> Observation<'a> {
@@ -156,21 +156,6 @@ fn four_aerialvla_navigators_on_four_threads_decide_exactly_as_sequential_runs()
 #[test]
 fn four_citynav_navigators_on_four_threads_decide_exactly_as_sequential_runs() {
     concurrent_runs_match_sequential(PipelineKind::CityNav);
-}
-
-/// A copy of the tiny bundle (100 kB) whose manifest `edit` changes.
-fn tiny_copy(into: &Path, edit: impl FnOnce(&mut Value)) -> PathBuf {
-    let src = tiny_bundle();
-    for entry in std::fs::read_dir(&src).unwrap() {
-        let entry = entry.unwrap();
-        std::fs::copy(entry.path(), into.join(entry.file_name())).unwrap();
-    }
-    let path = into.join("manifest.json");
-    let mut manifest: Value =
-        serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    edit(&mut manifest);
-    std::fs::write(&path, serde_json::to_string_pretty(&manifest).unwrap()).unwrap();
-    into.to_path_buf()
 }
 
 /// target/<profile>/examples/libfixture_faulty_decision.so, built by `cargo test -p aeronav-tests`.

@@ -18,6 +18,9 @@ pub struct VisionEncoder {
     projector: Option<Arc<LoadedGraph>>,
     preprocess: ImagePreprocess,
     pixels: Vec<f32>,
+    /// At most this many images go through the vision graph in one call: ONNX Runtime's
+    /// activation memory grows with the batch, and its time per image does not fall with it.
+    images_per_call: usize,
 }
 
 impl VisionEncoder {
@@ -38,7 +41,16 @@ impl VisionEncoder {
             },
             preprocess,
             pixels: Vec::new(),
+            images_per_call: usize::MAX,
         })
+    }
+
+    /// Limits how many images one vision call encodes (at least 1); [`Self::encode_batch`]
+    /// splits larger batches. The tokens are the same bit for bit: every image is computed
+    /// on its own either way.
+    pub fn with_images_per_call(mut self, n: usize) -> VisionEncoder {
+        self.images_per_call = n.max(1);
+        self
     }
 
     pub fn input_size(&self) -> (u32, u32) {
@@ -50,8 +62,30 @@ impl VisionEncoder {
         self.encode_batch(std::slice::from_ref(image))
     }
 
-    /// Tokens [n, tokens, dim] of n images, run as one batch.
+    /// Tokens [n, tokens, dim] of n images, in calls of at most `images_per_call` images, then
+    /// through the projector as one batch.
     pub fn encode_batch(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
+        let mut tokens: Option<Tensor> = None;
+        for chunk in images.chunks(self.images_per_call) {
+            let part = self.run_vision(chunk)?;
+            tokens = Some(match tokens {
+                None => part,
+                Some(all) => append_images(all, part)?,
+            });
+        }
+        let tokens = tokens.ok_or_else(|| Error::InvalidInput {
+            what: "images to encode".into(),
+            expected: "at least one image".into(),
+            found: "none".into(),
+        })?;
+        match &self.projector {
+            None => Ok(tokens),
+            Some(p) => take(p.run(&[("features", &tokens)])?, "embeddings"),
+        }
+    }
+
+    /// The vision graph's tokens [n, tokens, dim] of n images, in one call.
+    fn run_vision(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
         let (w, h) = (
             self.preprocess.width as usize,
             self.preprocess.height as usize,
@@ -67,11 +101,25 @@ impl VisionEncoder {
         if let crate::tensor::TensorData::F32(v) = pixels.data {
             self.pixels = v;
         }
-        let tokens = take(result?, "tokens")?;
-        match &self.projector {
-            None => Ok(tokens),
-            Some(p) => take(p.run(&[("features", &tokens)])?, "embeddings"),
+        take(result?, "tokens")
+    }
+}
+
+/// `all` [n, tokens, d] followed by `more` [m, tokens, d], as [n + m, tokens, d].
+fn append_images(mut all: Tensor, more: Tensor) -> Result<Tensor> {
+    let (a, b) = (all.shape.clone(), more.shape.clone());
+    match (&mut all.data, &more.data) {
+        (TensorData::F32(x), TensorData::F32(y)) if a.len() == 3 && a[1..] == b[1..] => {
+            x.extend_from_slice(y);
+            all.shape[0] += b[0];
+            Ok(all)
         }
+        _ => Err(Error::Ort {
+            context: "reading the vision graph's `tokens`".into(),
+            message: format!(
+                "expected f32 [n, tokens, d] from every call with the same tokens and d, found {a:?} then {b:?}"
+            ),
+        }),
     }
 }
 

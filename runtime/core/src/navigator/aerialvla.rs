@@ -39,6 +39,10 @@ pub(crate) struct Shared {
     heads: Arc<LoadedGraph>,
     max_temporal_index: i64,
     question_max_tokens: usize,
+    /// How many of the map's images (the global view and the tiles) one call of the vision
+    /// graph encodes. 1 by default: the tokens are the same as in one batch, the time about the
+    /// same, and ONNX Runtime's activation memory is that of one image instead of five.
+    map_images_per_call: usize,
     /// Widths of the text encoder's states, for the empty-history placeholder.
     model_dim: usize,
 }
@@ -57,6 +61,13 @@ fn param_usize(params: &serde_json::Value, key: &str, default: usize) -> Result<
     }
 }
 
+/// The parameters `pipelines.aerialvla` of a manifest may set.
+const PARAMETERS: [&str; 3] = [
+    "max_temporal_index",
+    "question_max_tokens",
+    "map_images_per_call",
+];
+
 const DEFAULT_QUESTION_PROMPT: &str = "Instruction: {instruction}\nDialogue so far:\n{dialogue}\nSituation: {situation}\nAsk the commander one short question about where to fly next.";
 
 impl Shared {
@@ -67,11 +78,12 @@ impl Shared {
     ) -> Result<Shared> {
         if let Some(obj) = params.as_object() {
             for key in obj.keys() {
-                if !["max_temporal_index", "question_max_tokens"].contains(&key.as_str()) {
+                if !PARAMETERS.contains(&key.as_str()) {
                     return Err(Error::Manifest {
                         bundle: bundle.bundle.dir.clone(),
                         message: format!(
-                            "field `pipelines.aerialvla.{key}`: unknown parameter; expected max_temporal_index or question_max_tokens"
+                            "field `pipelines.aerialvla.{key}`: unknown parameter; expected one of {}",
+                            PARAMETERS.join(", ")
                         ),
                     });
                 }
@@ -120,6 +132,16 @@ impl Shared {
             heads: bundle.graph("heads")?,
             max_temporal_index: param_usize(params, "max_temporal_index", 511)? as i64,
             question_max_tokens: param_usize(params, "question_max_tokens", 40)?,
+            map_images_per_call: match param_usize(params, "map_images_per_call", 1)? {
+                0 => {
+                    return Err(Error::InvalidInput {
+                        what: "manifest field `pipelines.aerialvla.map_images_per_call`".into(),
+                        expected: "an integer ≥ 1".into(),
+                        found: "0".into(),
+                    })
+                }
+                n => n,
+            },
             model_dim,
         })
     }
@@ -152,7 +174,7 @@ pub(crate) struct EpisodeState {
 }
 
 impl EpisodeState {
-    pub(crate) fn new(nav: &Navigator) -> Result<EpisodeState> {
+    pub(crate) fn new(nav: &Navigator, sh: &Shared) -> Result<EpisodeState> {
         let bundle = &nav.bundle;
         let map_role = if bundle.graphs.contains_key("map_vision") {
             "map_vision"
@@ -172,7 +194,8 @@ impl EpisodeState {
         }
         Ok(EpisodeState {
             view_encoder: VisionEncoder::new(bundle, "vision", true)?,
-            map_encoder: VisionEncoder::new(bundle, map_role, true)?,
+            map_encoder: VisionEncoder::new(bundle, map_role, true)?
+                .with_images_per_call(sh.map_images_per_call),
             hstf: nav.plugins.instantiate("map_builder", &json!({}))?,
             sta: nav.plugins.instantiate("history_cropper", &json!({}))?,
             pnaq: nav.plugins.instantiate("decision", &pnaq_overrides)?,

@@ -328,7 +328,9 @@ impl Navigator {
     pub fn begin(self: &Arc<Self>, instruction: &str, start: Pose) -> Result<Episode> {
         start.check("start pose")?;
         let state = match &self.shared {
-            Shared::AerialVla(_) => State::AerialVla(Box::new(aerialvla::EpisodeState::new(self)?)),
+            Shared::AerialVla(sh) => {
+                State::AerialVla(Box::new(aerialvla::EpisodeState::new(self, sh)?))
+            }
             Shared::CityNav(_) => {
                 State::CityNav(Box::new(citynav::EpisodeState::new(self, instruction)?))
             }
