@@ -5,6 +5,9 @@
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
+# ONNX Runtime's telemetry would start in every test process and in the set-up's Python (README.md,
+# "The CLI"); a value the caller set is kept.
+export ORT_DISABLE_TELEMETRY="${ORT_DISABLE_TELEMETRY:-1}"
 cache=${AERONAV_CACHE_DIR:-${XDG_CACHE_HOME:-$HOME/.cache}/aeronav}
 
 bash models/setup.sh

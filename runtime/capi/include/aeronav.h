@@ -363,6 +363,8 @@ struct aeronav_params aeronav_default_params(void);
  * Graphs that ONNX Runtime optimised for this machine in an earlier process are opened from the
  * graph cache (`~/.cache/aeronav/optimized-graphs`; the environment variable AERONAV_GRAPH_CACHE
  * names another directory, or `off`); each is checked against the sha256 recorded with it.
+ * ONNX Runtime's own telemetry starts with its environment, at the first open, unless the
+ * process environment has ORT_DISABLE_TELEMETRY=1 by then: set it before the first call.
  *
  * Ownership: `bundle_dir` and `params` (with its strings) are only read during the call. On
  * success `*out` receives a navigator the caller owns and releases with aeronav_navigator_free();

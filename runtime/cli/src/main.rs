@@ -69,6 +69,11 @@ enum PluginsCommand {
 }
 
 fn main() -> ExitCode {
+    // First, while this is the process's only thread: ONNX Runtime reads it when it creates its
+    // environment, and every child the binary spawns (the benchmark's, the reference's) inherits it.
+    if std::env::var_os(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV).is_none() {
+        std::env::set_var(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV, "1");
+    }
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Bench(args) => bench_cmd::run(args, cli.ort_lib.as_deref()),

@@ -179,6 +179,49 @@ fn the_graph_cache_is_in_the_cache_directory_unless_the_environment_turns_it_off
 }
 
 #[test]
+fn onnx_runtime_telemetry_does_not_start_unless_the_environment_asks_for_it() {
+    let ort_lib = std::env::var_os("AERONAV_ORT_LIB")
+        .map(PathBuf::from)
+        .unwrap_or_else(aeronav_core::paths::cached_ort_library);
+    // ONNX Runtime keeps its telemetry's device id and event store under ~/.cache/Microsoft.
+    let run = |opt_out: Option<&str>| -> bool {
+        let home = tempfile::tempdir().unwrap();
+        let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
+        let mut c = Command::new(exe);
+        c.args(["run", "--pipeline", "citynav", "--commander", "none"])
+            .arg("--bundle")
+            .arg(bundle("tiny"))
+            .arg("--ort-lib")
+            .arg(&ort_lib)
+            .arg("--out")
+            .arg(home.path().join("out"))
+            .env("AERONAV_PLUGIN_PATH", exe.parent().unwrap().join("deps"))
+            .env("AERONAV_GRAPH_CACHE", "off")
+            .env("HOME", home.path())
+            .env_remove("XDG_CACHE_HOME")
+            .env_remove(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV);
+        if let Some(v) = opt_out {
+            c.env(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV, v);
+        }
+        let o = c.output().unwrap();
+        let (stdout, stderr) = text(&o);
+        assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+        home.path().join(".cache/Microsoft").exists()
+    };
+    assert!(
+        !run(None),
+        "the binary opts out when the variable is absent"
+    );
+    assert!(!run(Some("1")));
+    // The user's own setting is kept: with 0, ONNX Runtime's telemetry starts (which also shows
+    // that the check above would see it).
+    assert!(
+        run(Some("0")),
+        "ORT_DISABLE_TELEMETRY=0 is the user's choice"
+    );
+}
+
+#[test]
 fn two_eval_shards_merged_equal_one_run() {
     let dir = tempfile::tempdir().unwrap();
     let tiny = bundle("tiny");

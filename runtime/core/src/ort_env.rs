@@ -98,6 +98,15 @@ pub struct Runtime {
 /// cores.
 pub const SHARED_POOL_THREADS: usize = 2;
 
+/// ONNX Runtime 1.31 starts its telemetry while it creates the environment, before
+/// `DisableTelemetryEvents` (which [`runtime`] calls) can stop it: it writes a device id and an
+/// offline event store under `~/.cache/Microsoft/DeveloperTools` and tries to send a process event.
+/// Only this variable, set to `1` in the process environment before the environment is created,
+/// keeps it from starting. The `aeronav` binary sets it when it is absent; library and C hosts set
+/// it themselves, since changing the environment of a process that may have other threads is not
+/// safe.
+pub const TELEMETRY_OPT_OUT_ENV: &str = "ORT_DISABLE_TELEMETRY";
+
 static RUNTIME: OnceLock<Runtime> = OnceLock::new();
 static INIT_LOCK: Mutex<()> = Mutex::new(());
 
