@@ -192,3 +192,72 @@ fn a_copy_of_the_bundle_shares_the_entries_once_its_files_are_hashed() {
         vision_tokens(&load(GraphCache::Off))
     );
 }
+
+/// The default bundle's text encoder alone (its token embeddings and projections are large enough
+/// to go to the entry's data file).
+fn load_text_encoder(cache: GraphCache) -> LoadedBundle {
+    Bundle::open(aeronav_tests::default_bundle())
+        .unwrap()
+        .load(&LoadOptions {
+            roles: Some(["text_encoder".to_string()].into()),
+            graph_cache: cache,
+            ..LoadOptions::default()
+        })
+        .unwrap()
+}
+
+fn text_states(loaded: &LoadedBundle) -> Tensor {
+    aeronav_core::encoders::TextEncoder::new(loaded)
+        .unwrap()
+        .encode("fly to the red-roofed warehouse past the pond")
+        .unwrap()
+        .states
+}
+
+#[test]
+fn large_initializers_are_kept_in_a_data_file_that_is_checked_like_the_graph() {
+    let dir = tempfile::tempdir().unwrap();
+    let cache = GraphCache::Dir(dir.path().to_path_buf());
+    let want = text_states(&load_text_encoder(GraphCache::Off));
+    assert_eq!(text_states(&load_text_encoder(cache.clone())), want);
+    assert_eq!(entries(dir.path(), "data"), 1);
+    let data = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .find(|p| p.extension().is_some_and(|x| x == "data"))
+        .unwrap();
+    let graph_bytes = std::fs::metadata(
+        std::fs::read_dir(dir.path())
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .find(|p| p.extension().is_some_and(|x| x == "onnx"))
+            .unwrap(),
+    )
+    .unwrap()
+    .len();
+    assert!(
+        std::fs::metadata(&data).unwrap().len() > 10 * graph_bytes,
+        "the weights are in the data file"
+    );
+    let warm = load_text_encoder(cache.clone());
+    assert!(warm.graph("text_encoder").unwrap().cached.is_some());
+    assert_eq!(text_states(&warm), want, "same bits from the mapped data");
+
+    // A changed byte in the data file: the entry is not used, and it is written again.
+    let mut bytes = std::fs::read(&data).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x55;
+    std::fs::write(&data, &bytes).unwrap();
+    let reopened = load_text_encoder(cache.clone());
+    assert!(reopened.graph("text_encoder").unwrap().cached.is_none());
+    assert_eq!(text_states(&reopened), want);
+    assert_eq!(
+        entries(dir.path(), "data"),
+        1,
+        "the damaged entry's data file went with it"
+    );
+    assert!(!data.exists());
+    let healed = load_text_encoder(cache);
+    assert!(healed.graph("text_encoder").unwrap().cached.is_some());
+    assert_eq!(text_states(&healed), want);
+}

@@ -18,7 +18,7 @@ use tokenizers::Tokenizer;
 
 use crate::contract::{self, GraphTensor};
 use crate::error::{Error, Result};
-use crate::graph_cache::{CacheSlot, GraphCache, SourceStamp};
+use crate::graph_cache::{self, CacheSlot, GraphCache, SourceStamp};
 use crate::manifest::{DType, GraphSpec, Manifest, OptimizationLevel};
 use crate::ort_env;
 
@@ -525,9 +525,9 @@ impl Bundle {
                             let _ = slot.commit(&scratch, stamp);
                             Ok(session)
                         }
-                        // ONNX Runtime could not write the file: open as without the cache.
+                        // ONNX Runtime could not write the files: open as without the cache.
                         Err(_) => {
-                            let _ = std::fs::remove_file(&scratch);
+                            scratch.discard();
                             plain()
                         }
                     }
@@ -796,13 +796,14 @@ impl LoadedBundle {
 }
 
 /// Opens one ONNX Runtime session with aeronav's session options; with `save_optimized`, ONNX
-/// Runtime also writes the graph as it optimised it to that file.
-pub fn open_session(
+/// Runtime also writes the graph as it optimised it there, its initializers of at least
+/// [`graph_cache::EXTERNAL_MIN_BYTES`] in the data file the scratch names.
+pub(crate) fn open_session(
     rt: &ort_env::Runtime,
     path: &Path,
     level: Option<OptimizationLevel>,
     intra_threads: usize,
-    save_optimized: Option<&Path>,
+    save_optimized: Option<&graph_cache::Scratch>,
 ) -> Result<Session> {
     let level = match level.unwrap_or(OptimizationLevel::All) {
         OptimizationLevel::Disable => GraphOptimizationLevel::Disable,
@@ -828,7 +829,17 @@ pub fn open_session(
     }
     if let Some(out) = save_optimized {
         builder = builder
-            .with_optimized_model_path(out)
+            .with_optimized_model_path(&out.graph)
+            .map_err(|e| Error::ort(ctx(), e))?
+            .with_config_entry(
+                "session.optimized_model_external_initializers_file_name",
+                &out.data_name,
+            )
+            .map_err(|e| Error::ort(ctx(), e))?
+            .with_config_entry(
+                "session.optimized_model_external_initializers_min_size_in_bytes",
+                graph_cache::EXTERNAL_MIN_BYTES.to_string(),
+            )
             .map_err(|e| Error::ort(ctx(), e))?;
     }
     builder

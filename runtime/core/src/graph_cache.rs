@@ -7,10 +7,13 @@
 //! (`optimized_model_filepath`); later ones open that file with optimisation disabled and compute
 //! the same outputs bit for bit (`tests/graph_cache.rs` compares them).
 //!
-//! An entry is `KEY.onnx` with `KEY.json` beside it. The key covers everything the rewrite depends
+//! An entry is `KEY.onnx`, the data file of its larger initializers (`KEY.PID-N.data`, named
+//! when it was written) and `KEY.json` beside them. ONNX Runtime maps an external data file into
+//! memory instead of copying it, so weights that a run reads only in part (the text encoder's
+//! token embeddings) stay out of the resident set. The key covers everything the rewrite depends
 //! on: the source graph's sha256 (as the manifest pins it, and checked before the entry was made),
 //! the ONNX Runtime version, the optimisation level and the CPU (model and feature flags). The
-//! record holds the sha256 of the cached file, which is checked before every use, as the bundle's
+//! record holds the sha256 of the cached files, which are checked before every use, as the bundle's
 //! own files are: a damaged or foreign entry is never opened, the source graph is used and the
 //! entry rewritten. The record also remembers the bundle files found to have the pinned sha256, by
 //! path, size, inode and modification and status-change times: while a bundle file's stamp is
@@ -18,6 +21,9 @@
 //! replacement, makes the next opening hash it, so a file that no longer matches its pin is
 //! reported as without the cache. Graphs with external data files (the decoders) are not cached.
 //! Writing the cache is best effort: when it fails the session opens as it would without it.
+//! The data file is mapped, not copied, so it is read after its check as well as during it; like
+//! the ONNX Runtime library and the plugins, which are mapped too, it must not be changed in place
+//! while a process uses it. The cache itself only writes new files and renames them.
 
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -45,7 +51,11 @@ pub enum GraphCache {
 pub const GRAPH_CACHE_ENV: &str = "AERONAV_GRAPH_CACHE";
 
 /// Bumped when the entries' layout or key changes, so old entries are not read.
-const FORMAT: u32 = 1;
+const FORMAT: u32 = 2;
+
+/// Initializers of at least this many bytes go to the entry's data file, which ONNX Runtime maps
+/// into memory when it opens the entry.
+pub(crate) const EXTERNAL_MIN_BYTES: usize = 64 * 1024;
 
 /// The cache keeps its most recently used entries within this many bytes.
 pub const CACHE_LIMIT_BYTES: u64 = 1 << 30;
@@ -70,6 +80,10 @@ struct Record {
     format: u32,
     /// sha256 of `KEY.onnx`.
     sha256: String,
+    /// The graph's data file (a file name in the cache directory) and its sha256, when ONNX
+    /// Runtime wrote one.
+    #[serde(default)]
+    data: Option<DataFile>,
     source_sha256: String,
     ort_version: String,
     optimization_level: String,
@@ -77,6 +91,43 @@ struct Record {
     /// recent first, at most [`MAX_STAMPS`]).
     #[serde(default)]
     sources: Vec<SourceStamp>,
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct DataFile {
+    file: String,
+    sha256: String,
+}
+
+impl DataFile {
+    /// The file in `dir`, if the record names a plain data file name there (a record is only
+    /// read, never trusted to name a path elsewhere).
+    fn path_in(&self, dir: &Path) -> Option<PathBuf> {
+        let plain = Path::new(&self.file).file_name() == Some(std::ffi::OsStr::new(&self.file))
+            && self.file.ends_with(".data");
+        plain.then(|| dir.join(&self.file))
+    }
+}
+
+/// Where ONNX Runtime writes one optimised graph before it becomes an entry: the graph file, and
+/// the data file it names for its larger initializers, beside it.
+#[derive(Debug)]
+pub(crate) struct Scratch {
+    pub graph: PathBuf,
+    /// A file name, unique to this writer, that the written graph refers to.
+    pub data_name: String,
+}
+
+impl Scratch {
+    fn data(&self) -> PathBuf {
+        self.graph.with_file_name(&self.data_name)
+    }
+
+    /// Removes what ONNX Runtime wrote (best effort).
+    pub(crate) fn discard(&self) {
+        let _ = std::fs::remove_file(&self.graph);
+        let _ = std::fs::remove_file(self.data());
+    }
 }
 
 /// Bundle files remembered per entry: a few copies of one bundle share the entry.
@@ -186,6 +237,12 @@ impl CacheSlot {
         if sha256_file(&self.graph).ok()? != record.sha256 {
             return None;
         }
+        if let Some(data) = &record.data {
+            let path = data.path_in(self.graph.parent()?)?;
+            if sha256_file(&path).ok()? != data.sha256 {
+                return None;
+            }
+        }
         // The record's time is the entry's last use, for eviction.
         let _ = std::fs::File::options()
             .append(true)
@@ -212,51 +269,74 @@ impl CacheSlot {
         let text = serde_json::to_string_pretty(record).map_err(std::io::Error::other)?;
         let scratch = self
             .scratch()
-            .ok_or_else(|| std::io::Error::other("no cache directory"))?;
+            .ok_or_else(|| std::io::Error::other("no cache directory"))?
+            .graph;
         std::fs::write(&scratch, text)?;
         std::fs::rename(&scratch, &self.record).inspect_err(|_| {
             let _ = std::fs::remove_file(&scratch);
         })
     }
 
-    /// A fresh path for ONNX Runtime to write the optimised graph to; `None` when the cache
-    /// directory cannot be made.
-    pub(crate) fn scratch(&self) -> Option<PathBuf> {
+    /// Fresh paths for ONNX Runtime to write the optimised graph and its data file to; `None`
+    /// when the cache directory cannot be made.
+    pub(crate) fn scratch(&self) -> Option<Scratch> {
         static NEXT: AtomicU64 = AtomicU64::new(0);
         let dir = self.graph.parent()?;
         std::fs::create_dir_all(dir).ok()?;
         let n = NEXT.fetch_add(1, Ordering::Relaxed);
-        Some(dir.join(format!(
-            ".{}.{}-{n}.tmp",
-            self.graph.file_name()?.to_string_lossy(),
-            std::process::id()
-        )))
+        let pid = std::process::id();
+        let key = self.graph.file_stem()?.to_string_lossy();
+        Some(Scratch {
+            graph: dir.join(format!(".{key}.onnx.{pid}-{n}.tmp")),
+            data_name: format!("{key}.{pid}-{n}.data"),
+        })
     }
 
     /// Makes the graph ONNX Runtime wrote to `scratch` the entry. Readers check the record's
-    /// sha256 against the file, so an entry caught half-replaced by another process is only
+    /// sha256s against the files, so an entry caught half-replaced by another process is only
     /// ever skipped, never used.
     ///
     /// `source` is the stamp of the bundle's file taken before it was hashed.
     pub(crate) fn commit(
         &self,
-        scratch: &Path,
+        scratch: &Scratch,
         source: Option<&SourceStamp>,
     ) -> std::io::Result<()> {
+        let replaced = self.read_record().and_then(|r| r.data);
         let result = (|| {
+            let data_path = scratch.data();
+            let data = match data_path.exists() {
+                true => Some(DataFile {
+                    file: scratch.data_name.clone(),
+                    sha256: sha256_file(&data_path)?,
+                }),
+                false => None,
+            };
             let record = Record {
                 format: FORMAT,
-                sha256: sha256_file(scratch)?,
+                sha256: sha256_file(&scratch.graph)?,
+                data,
                 source_sha256: self.source_sha256.clone(),
                 ort_version: self.ort_version.clone(),
                 optimization_level: self.level.clone(),
                 sources: source.into_iter().cloned().collect(),
             };
-            std::fs::rename(scratch, &self.graph)?;
+            std::fs::rename(&scratch.graph, &self.graph)?;
             self.write_record(&record)
         })();
-        let _ = std::fs::remove_file(scratch);
+        if result.is_err() {
+            scratch.discard();
+        }
+        let _ = std::fs::remove_file(&scratch.graph);
         if result.is_ok() {
+            // The entry this one replaced had its own data file.
+            if let (Some(old), Some(dir)) = (replaced, self.graph.parent()) {
+                if old.file != scratch.data_name {
+                    if let Some(p) = old.path_in(dir) {
+                        let _ = std::fs::remove_file(p);
+                    }
+                }
+            }
             if let Some(dir) = self.graph.parent() {
                 evict(dir, CACHE_LIMIT_BYTES, &self.record);
             }
@@ -266,18 +346,37 @@ impl CacheSlot {
 }
 
 /// Removes the least recently used entries until the cache holds at most `limit` bytes; `keep`
-/// (the record just written) stays. Scratch files an hour old are left over from processes that
-/// ended while writing, and go too.
+/// (the record just written) stays. Scratch files and data files that no record names, an hour
+/// old, are left over from processes that ended while writing, and go too.
 fn evict(dir: &Path, limit: u64, keep: &Path) {
     let Ok(listing) = std::fs::read_dir(dir) else {
         return;
     };
     let paths: Vec<PathBuf> = listing.filter_map(|e| e.ok()).map(|e| e.path()).collect();
-    let hour_ago = std::time::SystemTime::now() - std::time::Duration::from_secs(3600);
-    for p in paths
+    let size = |p: &Path| std::fs::metadata(p).map(|m| m.len()).unwrap_or(0);
+    // Per record: its last use, its files (the record first) and their bytes.
+    let mut entries: Vec<(std::time::SystemTime, Vec<PathBuf>, u64)> = paths
         .iter()
-        .filter(|p| p.extension().is_some_and(|x| x == "tmp"))
-    {
+        .filter(|p| p.extension().is_some_and(|x| x == "json"))
+        .filter_map(|record| {
+            let used = std::fs::metadata(record).and_then(|m| m.modified()).ok()?;
+            let mut files = vec![record.clone(), record.with_extension("onnx")];
+            let data = std::fs::read_to_string(record)
+                .ok()
+                .and_then(|t| serde_json::from_str::<Record>(&t).ok())
+                .and_then(|r| r.data)
+                .and_then(|d| d.path_in(dir));
+            files.extend(data);
+            let bytes = files[1..].iter().map(|p| size(p)).sum();
+            Some((used, files, bytes))
+        })
+        .collect();
+    let hour_ago = std::time::SystemTime::now() - std::time::Duration::from_secs(3600);
+    for p in paths.iter().filter(|p| {
+        p.extension().is_some_and(|x| {
+            x == "tmp" || (x == "data" && !entries.iter().any(|e| e.1.contains(p)))
+        })
+    }) {
         if std::fs::metadata(p)
             .and_then(|m| m.modified())
             .is_ok_and(|t| t < hour_ago)
@@ -285,27 +384,18 @@ fn evict(dir: &Path, limit: u64, keep: &Path) {
             let _ = std::fs::remove_file(p);
         }
     }
-    let mut entries: Vec<(std::time::SystemTime, PathBuf, u64)> = paths
-        .into_iter()
-        .filter(|p| p.extension().is_some_and(|x| x == "json"))
-        .filter_map(|record| {
-            let used = std::fs::metadata(&record).and_then(|m| m.modified()).ok()?;
-            let graph = record.with_extension("onnx");
-            let bytes = std::fs::metadata(&graph).map(|m| m.len()).unwrap_or(0);
-            Some((used, record, bytes))
-        })
-        .collect();
     let mut total: u64 = entries.iter().map(|e| e.2).sum();
     entries.sort();
-    for (_, record, bytes) in entries {
+    for (_, files, bytes) in entries {
         if total <= limit {
             break;
         }
-        if record == keep {
+        if files[0] == keep {
             continue;
         }
-        let _ = std::fs::remove_file(&record);
-        let _ = std::fs::remove_file(record.with_extension("onnx"));
+        for f in &files {
+            let _ = std::fs::remove_file(f);
+        }
         total = total.saturating_sub(bytes);
     }
 }
@@ -383,18 +473,47 @@ mod tests {
             f.set_modified(now - std::time::Duration::from_secs(60 * i))
                 .unwrap();
         }
-        // A scratch file of a process that ended while writing, and one being written now.
+        // Entry 3's data file (100 bytes more), named by its record.
+        let data = dir.join("3.7-0.data");
+        std::fs::write(&data, [0u8; 100]).unwrap();
+        let record = Record {
+            format: FORMAT,
+            sha256: String::new(),
+            data: Some(DataFile {
+                file: "3.7-0.data".into(),
+                sha256: String::new(),
+            }),
+            source_sha256: String::new(),
+            ort_version: String::new(),
+            optimization_level: String::new(),
+            sources: Vec::new(),
+        };
+        let r3 = dir.join("3.json");
+        std::fs::write(&r3, serde_json::to_string(&record).unwrap()).unwrap();
+        let f = std::fs::File::options().append(true).open(&r3).unwrap();
+        f.set_modified(now - std::time::Duration::from_secs(180))
+            .unwrap();
+        // Scratch and data files of processes that ended while writing, and ones being written now.
         let stale = dir.join(".9.onnx.1-0.tmp");
         let fresh = dir.join(".9.onnx.2-0.tmp");
-        for (p, age) in [(&stale, 7200), (&fresh, 0)] {
+        let stale_data = dir.join("9.1-0.data");
+        let fresh_data = dir.join("9.2-0.data");
+        for (p, age) in [
+            (&stale, 7200),
+            (&fresh, 0),
+            (&stale_data, 7200),
+            (&fresh_data, 0),
+        ] {
             std::fs::write(p, [0u8; 10]).unwrap();
             let f = std::fs::File::options().append(true).open(p).unwrap();
             f.set_modified(now - std::time::Duration::from_secs(age))
                 .unwrap();
         }
-        // The oldest is the one just written: it stays whatever its time.
+        // 600 bytes: 0 (100), 1 (100), 2 (100), 3 (200), 4 (100). The oldest is the one just
+        // written: it stays whatever its time.
         evict(&dir, 300, &dir.join("4.json"));
         let scratch_left = (stale.exists(), fresh.exists());
+        let data_left = (data.exists(), stale_data.exists(), fresh_data.exists());
         let left: Vec<bool> = (0..5)
             .map(|i| dir.join(format!("{i}.onnx")).exists())
             .collect();
@@ -405,6 +524,7 @@ mod tests {
         assert_eq!(left, [true, true, false, false, true]);
         assert_eq!(records, left);
         assert_eq!(scratch_left, (false, true));
+        assert_eq!(data_left, (false, false, true));
     }
 
     #[test]
