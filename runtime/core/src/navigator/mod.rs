@@ -286,13 +286,30 @@ impl Navigator {
             let decoder = options.ask && options.questions == QuestionSource::Decoder;
             crate::bundle::pipeline_roles(pipeline.name(), decoder)
         });
-        let loaded = Arc::new(bundle.load(&load)?);
-        let plugins = NavigatorPlugins::open(
-            &loaded,
-            pipeline,
-            &options.plugin_dirs,
-            &options.plugin_overrides,
-        )?;
+        // The plugins (hashed, loaded and configured once) open on a thread of their own while the
+        // graphs open: the opening keeps one core busy, the hashing only part of the other.
+        let plugin_bundle = bundle.clone();
+        let (loaded, plugins) = std::thread::scope(|scope| {
+            let plugins = scope.spawn(|| {
+                NavigatorPlugins::open(
+                    &plugin_bundle,
+                    pipeline,
+                    &options.plugin_dirs,
+                    &options.plugin_overrides,
+                )
+            });
+            let loaded = bundle.load(&load);
+            let plugins = plugins.join().unwrap_or_else(|_| {
+                Err(Error::Manifest {
+                    bundle: plugin_bundle.dir.clone(),
+                    message: "field `plugins`: opening the plugins panicked".into(),
+                })
+            });
+            (loaded, plugins)
+        });
+        // A problem with the graphs is reported first, as when the plugins opened after them.
+        let loaded = Arc::new(loaded?);
+        let plugins = plugins?;
         let shared = match pipeline {
             PipelineKind::AerialVla => Shared::AerialVla(Box::new(aerialvla::Shared::new(
                 &loaded, &params, &options,

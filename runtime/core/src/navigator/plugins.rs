@@ -9,7 +9,7 @@ use aeronav_plugin_host::{
 };
 
 use super::PipelineKind;
-use crate::bundle::LoadedBundle;
+use crate::bundle::Bundle;
 use crate::error::{Error, Result};
 
 /// The plugin kinds each pipeline uses.
@@ -32,12 +32,12 @@ pub struct NavigatorPlugins {
 
 impl NavigatorPlugins {
     pub fn open(
-        bundle: &LoadedBundle,
+        bundle: &Bundle,
         pipeline: PipelineKind,
         extra_dirs: &[PathBuf],
         overrides: &BTreeMap<String, serde_json::Value>,
     ) -> Result<NavigatorPlugins> {
-        let standard = PluginSearchPath::new(Some(&bundle.bundle.dir));
+        let standard = PluginSearchPath::new(Some(&bundle.dir));
         let search = PluginSearchPath::from_dirs(
             standard
                 .dirs()
@@ -47,15 +47,15 @@ impl NavigatorPlugins {
         );
         let mut libraries = BTreeMap::new();
         for kind in kinds_for(pipeline) {
-            let entry = bundle.bundle.manifest.plugins.get(*kind).ok_or_else(|| Error::Manifest {
-                bundle: bundle.bundle.dir.clone(),
+            let entry = bundle.manifest.plugins.get(*kind).ok_or_else(|| Error::Manifest {
+                bundle: bundle.dir.clone(),
                 message: format!(
                     "field `plugins.{kind}`: the {pipeline} pipeline needs a {kind} plugin, found none"
                 ),
             })?;
             let mut spec =
                 PluginSpec::from_manifest_entry(kind, entry).map_err(|e| Error::Manifest {
-                    bundle: bundle.bundle.dir.clone(),
+                    bundle: bundle.dir.clone(),
                     message: e.to_string(),
                 })?;
             if let Some(extra) = overrides.get(*kind) {
