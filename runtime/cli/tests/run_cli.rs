@@ -126,33 +126,44 @@ fn cached_graphs(dir: &Path) -> usize {
         .unwrap_or(0)
 }
 
-#[test]
-fn the_graph_cache_is_in_the_cache_directory_unless_the_environment_turns_it_off() {
-    // The set-up cache moves with AERONAV_CACHE_DIR, so ONNX Runtime is named explicitly.
+/// `aeronav run` of a CityNav episode on `bundle` without a commander, writing to `out`; ONNX
+/// Runtime is named explicitly, since the tests move the set-up cache or HOME.
+fn citynav_run(bundle: &Path, out: &Path) -> Command {
     let ort_lib = std::env::var_os("AERONAV_ORT_LIB")
         .map(PathBuf::from)
         .unwrap_or_else(aeronav_core::paths::cached_ort_library);
+    let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
+    let mut c = Command::new(exe);
+    c.args(["run", "--pipeline", "citynav", "--commander", "none"])
+        .arg("--bundle")
+        .arg(bundle)
+        .arg("--ort-lib")
+        .arg(ort_lib)
+        .arg("--out")
+        .arg(out)
+        .env("AERONAV_PLUGIN_PATH", exe.parent().unwrap().join("deps"));
+    c
+}
+
+/// Runs `c`, which must succeed.
+fn succeeds(mut c: Command) {
+    let o = c.output().unwrap();
+    let (stdout, stderr) = text(&o);
+    assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+}
+
+#[test]
+fn the_graph_cache_is_in_the_cache_directory_unless_the_environment_turns_it_off() {
     let cache = tempfile::tempdir().unwrap();
     let out_dir = tempfile::tempdir().unwrap();
     let run = |graph_cache: Option<&str>| {
-        let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
-        let mut c = Command::new(exe);
-        c.args(["run", "--pipeline", "citynav", "--commander", "none"])
-            .arg("--bundle")
-            .arg(bundle("default"))
-            .arg("--ort-lib")
-            .arg(&ort_lib)
-            .arg("--out")
-            .arg(out_dir.path())
-            .env("AERONAV_PLUGIN_PATH", exe.parent().unwrap().join("deps"))
-            .env("AERONAV_CACHE_DIR", cache.path())
+        let mut c = citynav_run(&bundle("default"), out_dir.path());
+        c.env("AERONAV_CACHE_DIR", cache.path())
             .env_remove("AERONAV_GRAPH_CACHE");
         if let Some(v) = graph_cache {
             c.env("AERONAV_GRAPH_CACHE", v);
         }
-        let o = c.output().unwrap();
-        let (stdout, stderr) = text(&o);
-        assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+        succeeds(c);
         std::fs::read_to_string(out_dir.path().join("episode.json")).unwrap()
     };
     let default_dir = cache.path().join("optimized-graphs");
@@ -180,32 +191,18 @@ fn the_graph_cache_is_in_the_cache_directory_unless_the_environment_turns_it_off
 
 #[test]
 fn onnx_runtime_telemetry_does_not_start_unless_the_environment_asks_for_it() {
-    let ort_lib = std::env::var_os("AERONAV_ORT_LIB")
-        .map(PathBuf::from)
-        .unwrap_or_else(aeronav_core::paths::cached_ort_library);
     // ONNX Runtime keeps its telemetry's device id and event store under ~/.cache/Microsoft.
     let run = |opt_out: Option<&str>| -> bool {
         let home = tempfile::tempdir().unwrap();
-        let exe = Path::new(env!("CARGO_BIN_EXE_aeronav"));
-        let mut c = Command::new(exe);
-        c.args(["run", "--pipeline", "citynav", "--commander", "none"])
-            .arg("--bundle")
-            .arg(bundle("tiny"))
-            .arg("--ort-lib")
-            .arg(&ort_lib)
-            .arg("--out")
-            .arg(home.path().join("out"))
-            .env("AERONAV_PLUGIN_PATH", exe.parent().unwrap().join("deps"))
-            .env("AERONAV_GRAPH_CACHE", "off")
+        let mut c = citynav_run(&bundle("tiny"), &home.path().join("out"));
+        c.env("AERONAV_GRAPH_CACHE", "off")
             .env("HOME", home.path())
             .env_remove("XDG_CACHE_HOME")
             .env_remove(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV);
         if let Some(v) = opt_out {
             c.env(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV, v);
         }
-        let o = c.output().unwrap();
-        let (stdout, stderr) = text(&o);
-        assert!(o.status.success(), "stdout:\n{stdout}\nstderr:\n{stderr}");
+        succeeds(c);
         home.path().join(".cache/Microsoft").exists()
     };
     assert!(
