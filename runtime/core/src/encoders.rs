@@ -19,7 +19,7 @@ pub struct VisionEncoder {
     preprocess: ImagePreprocess,
     pixels: Vec<f32>,
     /// At most this many images go through the vision graph in one call: ONNX Runtime's
-    /// activation memory grows with the batch, and its time per image does not fall with it.
+    /// activation memory grows with the batch, much faster than the batch saves time.
     images_per_call: usize,
 }
 

@@ -40,8 +40,9 @@ pub(crate) struct Shared {
     max_temporal_index: i64,
     question_max_tokens: usize,
     /// How many of the map's images (the global view and the tiles) one call of the vision
-    /// graph encodes. 1 by default: the tokens are the same as in one batch, the time about the
-    /// same, and ONNX Runtime's activation memory is that of one image instead of five.
+    /// graph encodes. 1 by default: the tokens are the same as in one batch, and ONNX Runtime's
+    /// activation memory is that of one image instead of five (about 70 MiB less), for up to
+    /// about 7 % more time in the map stage (bench/README.md, "Session 13").
     map_images_per_call: usize,
     /// Widths of the text encoder's states, for the empty-history placeholder.
     model_dim: usize,
