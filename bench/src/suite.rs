@@ -309,25 +309,15 @@ fn cold_start(
             .args(["--dump", &dump_s, "--steps", &steps, "--bundle", &bundle]);
         c
     };
-    let python_cmd = |r: &Reference| {
-        r.command(&[
+    let python_cmd = |r: &Reference, extra: &[&str]| {
+        let mut args = vec![
             "cold", "--dump", &dump_s, "--steps", &steps, "--bundle", &bundle,
-        ])
+        ];
+        args.extend_from_slice(extra);
+        r.command(&args)
     };
     // The reference as aeronav encodes the map: one image per vision call.
-    let python_per_image_cmd = |r: &Reference| {
-        r.command(&[
-            "cold",
-            "--dump",
-            &dump_s,
-            "--steps",
-            &steps,
-            "--bundle",
-            &bundle,
-            "--map-images-per-call",
-            "1",
-        ])
-    };
+    let per_image = ["--map-images-per-call", "1"];
     let uncached_cmd = || {
         let mut c = aeronav_cmd();
         c.env(aeronav_core::graph_cache::GRAPH_CACHE_ENV, "off");
@@ -337,7 +327,7 @@ fn cold_start(
     log("cold start: one untimed child each (page cache, graph cache), then the timed ones");
     child::measure(aeronav_cmd(), &stderr)?;
     if let Some(r) = reference {
-        child::measure(python_cmd(r), &stderr)?;
+        child::measure(python_cmd(r, &[]), &stderr)?;
     }
     let (mut ours, mut uncached, mut theirs) = (Vec::new(), Vec::new(), Vec::new());
     let mut theirs_per_image = Vec::new();
@@ -345,8 +335,8 @@ fn cold_start(
         ours.push(child::measure(aeronav_cmd(), &stderr)?);
         uncached.push(child::measure(uncached_cmd(), &stderr)?);
         if let Some(r) = reference {
-            theirs.push(child::measure(python_cmd(r), &stderr)?);
-            theirs_per_image.push(child::measure(python_per_image_cmd(r), &stderr)?);
+            theirs.push(child::measure(python_cmd(r, &[]), &stderr)?);
+            theirs_per_image.push(child::measure(python_cmd(r, &per_image), &stderr)?);
         }
     }
     for s in ours

@@ -69,7 +69,8 @@ impl VisionEncoder {
         for chunk in images.chunks(self.images_per_call) {
             let part = self.run_vision(chunk)?;
             tokens = Some(match tokens {
-                None => part,
+                // Room for every image's tokens at once, so that the later calls only append.
+                None => reserve_images(part, images.len()),
                 Some(all) => append_images(all, part)?,
             });
         }
@@ -103,6 +104,17 @@ impl VisionEncoder {
         }
         take(result?, "tokens")
     }
+}
+
+/// `first` [n, tokens, d] with capacity for `total` images.
+fn reserve_images(mut first: Tensor, total: usize) -> Tensor {
+    let n = first.shape.first().copied().unwrap_or(0);
+    if let TensorData::F32(v) = &mut first.data {
+        if n > 0 && total > n {
+            v.reserve_exact(v.len() / n * (total - n));
+        }
+    }
+    first
 }
 
 /// `all` [n, tokens, d] followed by `more` [m, tokens, d], as [n + m, tokens, d].

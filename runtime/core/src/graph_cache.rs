@@ -327,7 +327,6 @@ impl CacheSlot {
         if result.is_err() {
             scratch.discard();
         }
-        let _ = std::fs::remove_file(&scratch.graph);
         if result.is_ok() {
             // The entry this one replaced had its own data file.
             if let (Some(old), Some(dir)) = (replaced, self.graph.parent()) {
