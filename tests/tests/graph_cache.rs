@@ -32,6 +32,14 @@ fn copy_of_tiny(dir: &Path) -> std::path::PathBuf {
     copy
 }
 
+/// Changes one byte in the middle of `path`, keeping its length: only a sha256 can tell.
+fn flip_middle_byte(path: &Path) {
+    let mut bytes = std::fs::read(path).unwrap();
+    let mid = bytes.len() / 2;
+    bytes[mid] ^= 0x55;
+    std::fs::write(path, &bytes).unwrap();
+}
+
 fn vision_tokens(loaded: &LoadedBundle) -> Vec<f32> {
     let pixels: Vec<f32> = (0..2 * 3 * 32 * 32)
         .map(|i| ((i * 37 % 101) as f32 / 50.0) - 1.0)
@@ -91,10 +99,7 @@ fn a_damaged_entry_is_never_opened_and_is_written_again() {
         .unwrap();
 
     // Same length, other bytes: only the sha256 can tell.
-    let mut bytes = std::fs::read(&vision_entry).unwrap();
-    let mid = bytes.len() / 2;
-    bytes[mid] ^= 0x55;
-    std::fs::write(&vision_entry, &bytes).unwrap();
+    flip_middle_byte(&vision_entry);
     let reopened = load(cache.clone());
     assert!(reopened.graph("vision").unwrap().cached.is_none());
     assert!(reopened.graph("policy").unwrap().cached.is_some());
@@ -155,10 +160,7 @@ fn a_bundle_file_changed_after_the_cache_knew_it_is_hashed_again_and_reported() 
     // Same length, other bytes, and the modification time put back: still found.
     let path = bundle.join("vision.onnx");
     let modified = std::fs::metadata(&path).unwrap().modified().unwrap();
-    let mut bytes = std::fs::read(&path).unwrap();
-    let mid = bytes.len() / 2;
-    bytes[mid] ^= 0x55;
-    std::fs::write(&path, &bytes).unwrap();
+    flip_middle_byte(&path);
     std::fs::File::options()
         .append(true)
         .open(&path)
@@ -244,10 +246,7 @@ fn large_initializers_are_kept_in_a_data_file_that_is_checked_like_the_graph() {
     assert_eq!(text_states(&warm), want, "same bits from the mapped data");
 
     // A changed byte in the data file: the entry is not used, and it is written again.
-    let mut bytes = std::fs::read(&data).unwrap();
-    let mid = bytes.len() / 2;
-    bytes[mid] ^= 0x55;
-    std::fs::write(&data, &bytes).unwrap();
+    flip_middle_byte(&data);
     let reopened = load_text_encoder(cache.clone());
     assert!(reopened.graph("text_encoder").unwrap().cached.is_none());
     assert_eq!(text_states(&reopened), want);

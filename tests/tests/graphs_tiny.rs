@@ -6,6 +6,13 @@ use aeronav_core::image::ImageView;
 use aeronav_core::Tensor;
 use aeronav_tests::tiny_bundle;
 
+fn load_tiny() -> aeronav_core::bundle::LoadedBundle {
+    Bundle::open(tiny_bundle())
+        .unwrap()
+        .load(&LoadOptions::default())
+        .unwrap()
+}
+
 fn checkerboard(w: usize, h: usize, phase: usize) -> Vec<u8> {
     let mut v = Vec::with_capacity(w * h * 3);
     for y in 0..h {
@@ -19,10 +26,7 @@ fn checkerboard(w: usize, h: usize, phase: usize) -> Vec<u8> {
 
 #[test]
 fn vision_encoder_gives_projected_tokens_that_depend_on_the_image() {
-    let loaded = Bundle::open(tiny_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
+    let loaded = load_tiny();
     let mut enc = VisionEncoder::new(&loaded, "vision", true).unwrap();
     let a = checkerboard(64, 48, 0);
     let b = checkerboard(64, 48, 1);
@@ -46,10 +50,7 @@ fn vision_encoder_gives_projected_tokens_that_depend_on_the_image() {
 
 #[test]
 fn wrong_input_shape_and_dtype_are_named_before_onnx_runtime_runs() {
-    let loaded = Bundle::open(tiny_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
+    let loaded = load_tiny();
     let vision = loaded.graph("vision").unwrap();
     let wrong = Tensor::f32([1, 3, 16, 32], vec![0.0; 3 * 16 * 32]);
     let e = vision
@@ -103,10 +104,7 @@ fn wrong_input_shape_and_dtype_are_named_before_onnx_runtime_runs() {
 fn sta_masks_out_cells_per_radius() {
     // Radius 0 sees only cell 0; radius 1 sees cells 0..3. Changing cell 2 must leave radius 0's
     // tokens alone and change radius 1's.
-    let loaded = Bundle::open(tiny_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
+    let loaded = load_tiny();
     let sta = loaded.graph("sta").unwrap();
     let q = Tensor::f32(
         [1, 2, 16],
@@ -151,10 +149,7 @@ fn sta_masks_out_cells_per_radius() {
 
 #[test]
 fn text_encoder_embeddings_are_unit_length_and_distinguish_sentences() {
-    let loaded = Bundle::open(tiny_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
+    let loaded = load_tiny();
     let enc = TextEncoder::new(&loaded).unwrap();
     let a = enc.embed("fly to the red roof past the pond").unwrap();
     let b = enc.embed("turn left at the green park").unwrap();
@@ -173,10 +168,7 @@ fn text_encoder_embeddings_are_unit_length_and_distinguish_sentences() {
 
 #[test]
 fn images_encoded_in_smaller_calls_give_the_same_tokens_bit_for_bit() {
-    let loaded = Bundle::open(tiny_bundle())
-        .unwrap()
-        .load(&LoadOptions::default())
-        .unwrap();
+    let loaded = load_tiny();
     let pixels: Vec<Vec<u8>> = (0..5).map(|k| checkerboard(40, 40, k)).collect();
     let images: Vec<ImageView<'_>> = pixels
         .iter()
