@@ -141,8 +141,16 @@ fn citynav_run(bundle: &Path, out: &Path) -> Command {
         .arg(ort_lib)
         .arg("--out")
         .arg(out)
-        .env("AERONAV_PLUGIN_PATH", exe.parent().unwrap().join("deps"));
+        .env("AERONAV_PLUGIN_PATH", plugin_dir());
     c
+}
+
+/// Where cargo put the plugin libraries this test binary was built with.
+fn plugin_dir() -> PathBuf {
+    Path::new(env!("CARGO_BIN_EXE_aeronav"))
+        .parent()
+        .unwrap()
+        .join("deps")
 }
 
 /// Runs `c`, which must succeed.
@@ -195,10 +203,14 @@ fn onnx_runtime_telemetry_does_not_start_unless_the_environment_asks_for_it() {
     let run = |opt_out: Option<&str>| -> bool {
         let home = tempfile::tempdir().unwrap();
         let mut c = citynav_run(&bundle("tiny"), &home.path().join("out"));
-        c.env("AERONAV_GRAPH_CACHE", "off")
-            .env("HOME", home.path())
-            .env_remove("XDG_CACHE_HOME")
-            .env_remove(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV);
+        // ONNX Runtime also keeps its telemetry off where variables such as CI, GITHUB_ACTIONS or
+        // JENKINS_URL say it runs in CI (it does not publish the whole list), so the child starts
+        // from an empty environment: the control run below must see the telemetry start on any
+        // machine, CI's included.
+        c.env_clear()
+            .env("AERONAV_PLUGIN_PATH", plugin_dir())
+            .env("AERONAV_GRAPH_CACHE", "off")
+            .env("HOME", home.path());
         if let Some(v) = opt_out {
             c.env(aeronav_core::ort_env::TELEMETRY_OPT_OUT_ENV, v);
         }

@@ -104,7 +104,7 @@ pub const SHARED_POOL_THREADS: usize = 2;
 /// Only this variable, set to `1` in the process environment before the environment is created,
 /// keeps it from starting. The `aeronav` binary sets it when it is absent; library and C hosts set
 /// it themselves, since changing the environment of a process that may have other threads is not
-/// safe.
+/// safe. ONNX Runtime also leaves it off where variables such as `CI` or `GITHUB_ACTIONS` are set.
 pub const TELEMETRY_OPT_OUT_ENV: &str = "ORT_DISABLE_TELEMETRY";
 
 static RUNTIME: OnceLock<Runtime> = OnceLock::new();
