@@ -130,7 +130,7 @@ class Builder:
             "inputs": {str(p): mf.sha256_file(p) for p in step.inputs()},
             "builder": self.source_hash, "versions": self.versions,
         }
-        if step.name in ("decoder", "decoder_q4"):
+        if step.name in ("decoder", "decoder_q4", "decoder_q4_aeronav"):
             material["attention"] = self.decoder_attention
         return hashlib.sha256(json.dumps(material, sort_keys=True).encode()).hexdigest()
 
@@ -287,6 +287,22 @@ def build_decoder_q4(b: Builder) -> dict:
     return _france_check(b, b.out / "decoder_q4.onnx", tokenizer)
 
 
+def build_decoder_q4_aeronav(b: Builder) -> dict:
+    """The 4-bit decoder on aeronav's own Q4_1 operator. Plain onnxruntime cannot run it, so the
+    build checks what it can without the kernel: every layer's packed codes, scales and minimums
+    give back the GGUF's dequantised weights exactly. The France check runs in aeronav's tests
+    (tests/tests/decoder_q4_kernel.rs)."""
+    import gguf
+
+    from builder import smollm
+
+    reader = gguf.GGUFReader(str(b.member(sources.SMOLLM2)))
+    model, _ = smollm.build_decoder(reader, quantised=True, attention=b.decoder_attention, q4_kernel="aeronav")
+    layers = smollm.check_aeronav_q4_weights(model, reader)
+    smollm.save_with_external_data(model, b.out / "decoder_q4_aeronav.onnx", "decoder_q4_aeronav.onnx.data")
+    return {"q4_1_layers_checked": layers}
+
+
 # The navigator's trainable graphs. Until trained weights are committed in models/trained/ (copied in
 # as they are), they are seeded random initialisations with the real contracts, so the pipelines run.
 NAVIGATOR_SEED = 20261213
@@ -356,6 +372,8 @@ STEPS = [
     Step("text_encoder", [sources.MINILM_INT8, sources.MINILM_FP32], ["text_encoder.onnx", "text_tokenizer.json"], build_text),
     Step("decoder", [sources.SMOLLM2], ["decoder.onnx", "decoder.onnx.data", "decoder_tokenizer.json"], build_decoder),
     Step("decoder_q4", [sources.SMOLLM2], ["decoder_q4.onnx", "decoder_q4.onnx.data"], build_decoder_q4),
+    Step("decoder_q4_aeronav", [sources.SMOLLM2], ["decoder_q4_aeronav.onnx", "decoder_q4_aeronav.onnx.data"],
+         build_decoder_q4_aeronav),
     Step("navigator", [], [f"{role}.onnx" for role in NAVIGATOR_ROLES] + ["projector_dinov2.onnx"], build_navigator,
          inputs=lambda: [BUILDER_DIR / "trainable.py", *sorted(TRAINED_DIR.glob("*.onnx")),
                          *sorted(TRAINED_DIR.glob("SHA256SUMS"))]),
@@ -391,6 +409,8 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
                  preprocess=mf.image_preprocess(224, 224, [123.675, 116.28, 103.53], [58.395, 57.12, 57.375]))
     if "decoder_q4" in reports:
         mf.add_graph(m, "decoder", out / "decoder_q4.onnx", dec_in, dec_out, variant="q4")
+    if "decoder_q4_aeronav" in reports:
+        mf.add_graph(m, "decoder", out / "decoder_q4_aeronav.onnx", dec_in, dec_out, variant="q4_aeronav")
     for role in NAVIGATOR_ROLES:
         mf.add_graph(m, role, out / f"{role}.onnx", *_graph_io(out / f"{role}.onnx"))
     mf.add_graph(m, "projector", out / "projector_dinov2.onnx", *_graph_io(out / "projector_dinov2.onnx"),
@@ -434,7 +454,7 @@ def main() -> int:
     parser.add_argument("--out", type=Path, default=Path(__file__).resolve().parents[1] / "default")
     parser.add_argument("--cache", type=Path, default=None, help="defaults to $AERONAV_CACHE_DIR or ~/.cache/aeronav")
     parser.add_argument("--force", action="store_true", help="rebuild every step even when its stamp matches")
-    parser.add_argument("--no-q4", action="store_true", help="skip the 4-bit decoder variant")
+    parser.add_argument("--no-q4", action="store_true", help="skip the 4-bit decoder variants")
     parser.add_argument("--decoder-attention", choices=smollm.ATTENTION_KINDS, default="fused",
                         help="the decoders' graph form (smollm.build_decoder); 'ops' builds the standard-operator "
                              "form, to compare against with `aeronav bench --bundle`")
@@ -448,7 +468,7 @@ def main() -> int:
         b = Builder(args.out, cache, args.force, args.decoder_attention)
         reports = {}
         for step in STEPS:
-            if step.name == "decoder_q4" and args.no_q4:
+            if step.name in ("decoder_q4", "decoder_q4_aeronav") and args.no_q4:
                 continue
             reports[step.name] = b.run_step(step)
         write_bundle_manifest(b, reports)

@@ -213,6 +213,36 @@ class Q4Linear:
         return y
 
 
+class AeronavQ41Linear:
+    """aeronav's own kernel, the custom operator ``ai.aeronav.MatMulQ4_1``
+    (runtime/core/src/q4_kernel.rs), for every Q4_1 linear layer: it takes the GGUF blocks as they
+    are, codes [N, K/32, 16] (byte j: code j in the low nibble, code j + 16 in the high one, GGUF's
+    own order) and each block's d and m as f32 [N, K/32, 2], and computes d * q + m exactly, so no
+    zero point or correction is needed. ONNX Runtime runs the graph only in a process that registers
+    the operator (aeronav does in every session; plain onnxruntime refuses the graph)."""
+
+    DOMAIN = "ai.aeronav"
+    OPERATOR = "MatMulQ4_1"
+    BLOCK = 32
+
+    def __init__(self, g: GraphBuilder):
+        self.g = g
+
+    def __call__(self, x: str, name: str, weight: np.ndarray, raw=None) -> str:
+        if raw is None:
+            return Fp32Linear(self.g)(x, name, weight)
+        n, k = weight.shape
+        codes, d, m = raw
+        if codes.shape != (n, k // self.BLOCK, self.BLOCK):
+            raise DecoderBuildError(f"{name}: Q4_1 blocks {codes.shape} do not match weight {weight.shape}")
+        half = self.BLOCK // 2
+        packed = (codes[..., :half] | (codes[..., half:] << 4)).astype(np.uint8)
+        scale_min = np.stack([d, m], axis=-1).astype(np.float32)
+        return self.g.op(self.OPERATOR,
+                         [x, self.g.weight(name + ".codes", packed), self.g.weight(name + ".scale_min", scale_min)],
+                         name=name, domain=self.DOMAIN)
+
+
 def stacked_linear(linear, x: str, name: str, parts: list[tuple[np.ndarray, tuple | None]]) -> str:
     """Linear layers that read the same `x` as one layer over their rows stacked along N: each output
     column is the same dot product, and one kernel call (with one block-offset correction) replaces
@@ -255,16 +285,21 @@ def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
 
 
 ATTENTION_KINDS = ("fused", "ops")
+Q4_KERNELS = ("matmulnbits", "aeronav")
 
 
 def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_points: str = "uint8",
                   q4_accuracy_level: int | None = None,
-                  attention: str = "fused") -> tuple[onnx.ModelProto, LlamaConfig]:
+                  attention: str = "fused", q4_kernel: str = "matmulnbits") -> tuple[onnx.ModelProto, LlamaConfig]:
     """The decoder graph. ``attention="fused"`` runs each layer's rotary embedding, cache append and
     grouped-query attention as one com.microsoft ``GroupQueryAttention`` node; ``"ops"`` spells
     them out in standard ONNX operators (about 30 nodes a layer, whose per-node cost dominated
     decoding one token). Both keep the interface above, padding included: the fused kernel masks
-    causally itself and takes the padding mask as an additive ``attention_bias``."""
+    causally itself and takes the padding mask as an additive ``attention_bias``. With ``quantised``,
+    ``q4_kernel`` picks ONNX Runtime's ``MatMulNBits`` (``Q4Linear``) or aeronav's own operator
+    (``AeronavQ41Linear``)."""
+    if q4_kernel not in Q4_KERNELS:
+        raise DecoderBuildError(f"q4_kernel {q4_kernel!r}: expected one of {Q4_KERNELS}")
     if attention not in ATTENTION_KINDS:
         raise DecoderBuildError(f"attention {attention!r}: expected one of {ATTENTION_KINDS}")
     config = read_config(reader)
@@ -273,7 +308,12 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
     if "output.weight" in weights:
         raise DecoderBuildError("GGUF has a separate output.weight; this builder assumes tied embeddings")
     g = GraphBuilder("smollm2_decoder")
-    linear = Q4Linear(g, q4_zero_points, q4_accuracy_level, flat=attention == "fused") if quantised else Fp32Linear(g)
+    if not quantised:
+        linear = Fp32Linear(g)
+    elif q4_kernel == "aeronav":
+        linear = AeronavQ41Linear(g)
+    else:
+        linear = Q4Linear(g, q4_zero_points, q4_accuracy_level, flat=attention == "fused")
     c = config
     f32 = np.float32
 
@@ -376,8 +416,14 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
             g.outputs.append(onnx.helper.make_tensor_value_info(
                 spec["name"], onnx.TensorProto.FLOAT, spec["shape"]))
         extra = {"com.microsoft": 1} if quantised or attention == "fused" else None
+        kind = " — fp32"
+        if quantised and q4_kernel == "aeronav":
+            extra = {**(extra or {}), AeronavQ41Linear.DOMAIN: 1}
+            kind = " — 4-bit ai.aeronav.MatMulQ4_1"
+        elif quantised:
+            kind = " — 4-bit MatMulNBits"
         doc = "SmolLM2-135M-Instruct decoder with KV cache, converted from GGUF Q4_1 (aeronav builder)"
-        return g.model(extra_opsets=extra, doc=doc + (" — 4-bit MatMulNBits" if quantised else " — fp32")), config
+        return g.model(extra_opsets=extra, doc=doc + kind), config
 
     def qkv_weights(n: dict) -> list[tuple[np.ndarray, tuple | None]]:
         wq = unpermute_rows(weights[n["attn_q"]], c.heads)
@@ -461,6 +507,37 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
 
     hidden = rms_norm(hidden, "output_norm.weight", "final_norm")
     return finish(g.op("Reshape", [hidden, g.const([-1, c.width])], name="final_flat"))
+
+
+def check_aeronav_q4_weights(model: onnx.ModelProto, reader: gguf.GGUFReader) -> int:
+    """Every ``ai.aeronav.MatMulQ4_1`` layer of ``model`` dequantised from its packed initializers
+    (d * q + m in f32, as the kernel computes it) against the GGUF's own dequantisation of the same
+    rows, stacked as the graph stacks them; raises unless they are equal. Returns the layers checked."""
+    weights = dequantised_tensors(reader)
+    inits = {t.name: t for t in model.graph.initializer}
+    config = read_config(reader)
+    checked = 0
+    for node in model.graph.node:
+        if node.op_type != AeronavQ41Linear.OPERATOR:
+            continue
+        codes = onnx.numpy_helper.to_array(inits[node.input[1]])
+        scale_min = onnx.numpy_helper.to_array(inits[node.input[2]])
+        q = np.concatenate([codes & 0x0F, codes >> 4], axis=-1).astype(np.float32)
+        got = (scale_min[..., :1] * q + scale_min[..., 1:]).reshape(codes.shape[0], -1)
+        layer, proj = node.name.split(".")[1], node.name.split(".")[2]
+        n = layer_names(int(layer))
+        parts = {"qkv_proj": [("attn_q", config.heads), ("attn_k", config.kv_heads), ("attn_v", None)],
+                 "gate_up_proj": [("ffn_gate", None), ("ffn_up", None)],
+                 "o_proj": [("attn_output", None)], "down_proj": [("ffn_down", None)]}[proj]
+        want = np.concatenate([unpermute_rows(weights[n[key]], heads) if heads else weights[n[key]]
+                               for key, heads in parts], axis=0).astype(np.float32)
+        if got.shape != want.shape or not np.array_equal(got, want):
+            diff = np.abs(got - want).max() if got.shape == want.shape else f"shape {got.shape} against {want.shape}"
+            raise DecoderBuildError(f"{node.name}: packed Q4_1 weights differ from the GGUF's ({diff})")
+        checked += 1
+    if checked == 0:
+        raise DecoderBuildError(f"no {AeronavQ41Linear.OPERATOR} layer in the graph")
+    return checked
 
 
 def save_with_external_data(model: onnx.ModelProto, path: Path, data_name: str) -> None:

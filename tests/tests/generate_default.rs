@@ -19,16 +19,46 @@ fn gguf() -> String {
 
 /// The default bundle's decoder (the manifest's fp32 graph).
 fn default_generator() -> Generator {
+    generator_of(None)
+}
+
+/// The default bundle's decoder, or its variant of that name.
+fn generator_of(variant: Option<&str>) -> Generator {
+    let mut options = LoadOptions {
+        roles: Some(["decoder".to_string()].into()),
+        ..LoadOptions::default()
+    };
+    if let Some(v) = variant {
+        options.variants.insert("decoder".into(), v.into());
+    }
     let loaded = Bundle::open(default_bundle())
         .unwrap()
-        .load(&LoadOptions::default())
+        .load(&options)
         .unwrap();
     Generator::new(&loaded).unwrap()
 }
 
 #[test]
 fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
-    let generator = default_generator();
+    greedy_matches_the_numpy_reference(&default_generator());
+}
+
+/// The 4-bit graph on aeronav's own Q4_1 operator (`aeronav_core::q4_kernel`, run by ONNX
+/// Runtime inside the real session) computes the GGUF's weights exactly, so it decodes what the
+/// numpy forward of the dequantised weights decodes; plain onnxruntime cannot run it, so this is
+/// its France check.
+#[test]
+fn the_q4_aeronav_decoder_matches_the_numpy_reference_token_for_token() {
+    greedy_matches_the_numpy_reference(&generator_of(Some("q4_aeronav")));
+}
+
+/// Its prompt path (several rows per product) continued from a cache, against a full prefill.
+#[test]
+fn the_q4_aeronav_decoder_reuses_a_prompt_prefix_like_the_fp32_one() {
+    follow_up_reuses_the_prefix(&generator_of(Some("q4_aeronav")));
+}
+
+fn greedy_matches_the_numpy_reference(generator: &Generator) {
     let params = GenerateParams {
         max_tokens: 12,
         sampling: Sampling::Greedy,
@@ -109,7 +139,10 @@ fn seeded_sampling_is_reproducible_and_respects_the_budget() {
 /// generates what a full prefill of it generates.
 #[test]
 fn a_follow_up_prompt_reuses_the_shared_prefix_and_generates_the_same_tokens() {
-    let generator = default_generator();
+    follow_up_reuses_the_prefix(&default_generator());
+}
+
+fn follow_up_reuses_the_prefix(generator: &Generator) {
     let reuse = GenerateParams {
         max_tokens: 10,
         sampling: Sampling::Greedy,

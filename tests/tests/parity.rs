@@ -9,6 +9,11 @@ use aeronav_core::npy::read_npy;
 use aeronav_core::{Tensor, TensorData};
 use aeronav_tests::{default_bundle, run_python, tiny_bundle};
 
+/// Graphs on aeronav's own Q4_1 operator, with the tests that check them instead:
+/// `tests/tests/generate_default.rs::the_q4_aeronav_decoder_matches_the_numpy_reference_token_for_token`
+/// and `tests/tests/q4_operator.rs`.
+const ONLY_AERONAV_RUNS: [&str; 1] = ["decoder.q4_aeronav"];
+
 fn check_bundle(bundle_dir: &Path) {
     let tmp = tempfile::tempdir().unwrap();
     run_python(
@@ -25,6 +30,16 @@ fn check_bundle(bundle_dir: &Path) {
         serde_json::from_str(&std::fs::read_to_string(tmp.path().join("index.json")).unwrap())
             .unwrap();
     let graphs = listing["graphs"].as_array().unwrap();
+    let skipped: Vec<&str> = listing["skipped"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["graph"].as_str().unwrap())
+        .collect();
+    // Python onnxruntime has no aeronav operator; these graphs are checked by their own tests.
+    for s in &skipped {
+        assert!(ONLY_AERONAV_RUNS.contains(s), "{s} was not compared");
+    }
     let expected = bundle.manifest.graphs.len()
         + bundle
             .manifest
@@ -33,7 +48,7 @@ fn check_bundle(bundle_dir: &Path) {
             .map(|v| v.len())
             .sum::<usize>();
     assert_eq!(
-        graphs.len(),
+        graphs.len() + skipped.len(),
         expected,
         "every graph and variant is compared"
     );

@@ -5,7 +5,9 @@
 For each graph of the manifest (every role and every variant) writes
     DIR/<role>[.<variant>]/inputs/<tensor>.npy, DIR/<role>[.<variant>]/outputs/<tensor>.npy
     DIR/<role>[.<variant>]/index.json   file name -> tensor name, dtype, shape (+ graph, seed, settings)
-and DIR/index.json listing the graph folders. Tensor names are made file-safe by replacing every
+and DIR/index.json listing the graph folders, and the graphs skipped because only aeronav can run
+them (those that use its own operator domain, ``ai.aeronav``; their tests are named in
+tests/tests/parity.rs). Tensor names are made file-safe by replacing every
 character outside [A-Za-z0-9._-] with '_'. The Rust parity test feeds the same inputs through the
 runtime and compares the outputs (<= 1e-4 absolute).
 
@@ -129,6 +131,17 @@ def _write(folder: Path, arrays: dict[str, np.ndarray], kind: str) -> list[dict]
     return entries
 
 
+AERONAV_DOMAIN = "ai.aeronav"
+
+
+def uses_aeronav_operator(bundle: Path, spec: dict) -> bool:
+    """Whether the graph imports aeronav's operator domain, which plain onnxruntime does not have."""
+    import onnx
+
+    model = onnx.load(str(bundle / spec["file"]), load_external_data=False)
+    return any(o.domain == AERONAV_DOMAIN for o in model.opset_import)
+
+
 def graphs_of(manifest: dict):
     for role, spec in manifest["graphs"].items():
         yield role, None, spec
@@ -145,9 +158,13 @@ def main() -> int:
     args = parser.parse_args()
     manifest = json.loads((args.bundle / "manifest.json").read_text())
     args.out.mkdir(parents=True, exist_ok=True)
-    listing = []
+    listing, skipped = [], []
     for index, (role, variant, spec) in enumerate(graphs_of(manifest)):
         label = role if variant is None else f"{role}.{variant}"
+        if uses_aeronav_operator(args.bundle, spec):
+            skipped.append({"graph": label, "why": f"uses the {AERONAV_DOMAIN} operator domain"})
+            print(f"{label}: skipped (uses the {AERONAV_DOMAIN} operator domain)")
+            continue
         started = time.time()
         seed = args.seed + index
         inputs = make_inputs(args.bundle, manifest, spec, seed)
@@ -163,7 +180,8 @@ def main() -> int:
         shapes = ", ".join(f"{k} {list(v.shape)}" for k, v in list(outputs.items())[:2])
         print(f"{label}: {len(inputs)} inputs, {len(outputs)} outputs ({shapes}{', …' if len(outputs) > 2 else ''}) "
               f"in {time.time() - started:.1f}s")
-    (args.out / "index.json").write_text(json.dumps({"bundle": str(args.bundle), "graphs": listing}, indent=1) + "\n")
+    (args.out / "index.json").write_text(
+        json.dumps({"bundle": str(args.bundle), "graphs": listing, "skipped": skipped}, indent=1) + "\n")
     print(f"dump_io: {len(listing)} graphs written to {args.out}")
     return 0
 

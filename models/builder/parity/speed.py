@@ -21,7 +21,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from builder.parity.check_decoder import OrtDecoder  # noqa: E402
-from builder.parity.dump_io import graphs_of  # noqa: E402
+from builder.parity.dump_io import graphs_of, uses_aeronav_operator  # noqa: E402
 
 
 def main() -> int:
@@ -37,6 +37,8 @@ def main() -> int:
     options.intra_op_num_threads = 2
     for role, variant, spec in graphs_of(manifest):
         label = role if variant is None else f"{role}.{variant}"
+        if uses_aeronav_operator(args.bundle, spec):
+            continue  # plain onnxruntime cannot run it
         if role == "decoder":
             decoders[label] = OrtDecoder(args.bundle / spec["file"])
         elif role == "vision":

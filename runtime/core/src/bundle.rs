@@ -819,6 +819,8 @@ pub(crate) fn open_session(
         .with_intra_threads(intra_threads)
         .map_err(|e| Error::ort(ctx(), e))?
         .with_inter_threads(1)
+        .map_err(|e| Error::ort(ctx(), e))?
+        .with_operators(crate::q4_kernel::domain().map_err(|e| Error::ort(ctx(), e))?)
         .map_err(|e| Error::ort(ctx(), e))?;
     // Sessions share the environment's pool of `SHARED_POOL_THREADS`; one that asks for another
     // count gets a pool of its own (with the thread counts set above).

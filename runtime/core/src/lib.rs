@@ -18,6 +18,7 @@ pub mod navigator;
 pub mod npy;
 pub mod ort_env;
 pub mod paths;
+pub mod q4_kernel;
 pub mod tensor;
 
 pub use bundle::{Bundle, LoadOptions, LoadedBundle, Problem};

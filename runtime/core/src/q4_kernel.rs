@@ -1,0 +1,566 @@
+//! aeronav's kernel for 4-bit linear layers in GGUF's Q4_1 form, registered with ONNX Runtime as
+//! the custom operator `ai.aeronav.MatMulQ4_1`.
+//!
+//! ONNX Runtime 1.31's `MatMulNBits` with fp32 activations dequantises its weights before every
+//! product, so one decoded token costs several times the time it takes to read the weights (about
+//! 200 µs for a 576 × 3072 projection whose codes are 0.9 MB), and Q4_1's per-block minimum needs
+//! an extra correction around it (models/BUILDER.md). This kernel computes Q4_1 directly:
+//! `y[r, n] = Σ_b d[n,b] · Σ_j q[n,b,j] · x[r, 32b + j] + m[n,b] · Σ_j x[r, 32b + j]`.
+//!
+//! Inputs: `x` f32 `[..., K]`; `codes` u8 `[N, K/32, 16]`, where byte `j` of a block holds code
+//! `j` in its low nibble and code `j + 16` in its high one; `scale_min` f32 `[N, K/32, 2]`, each
+//! block's `d` and `m`. Output: f32 `[..., N]`.
+//!
+//! Every product is an f32 multiply and every sum an f32 add in a fixed order (no fused
+//! multiply-add), so the AVX-512, AVX2 and portable forms give the same bits.
+
+use ort::operator::{
+    BoxedKernel, ComputeContext, KernelContext, Operator, OperatorDomain, OperatorInput,
+    OperatorOutput,
+};
+use ort::value::TensorElementType;
+
+/// The operator's domain in a graph.
+pub const DOMAIN: &str = "ai.aeronav";
+/// The operator's name in a graph.
+pub const OPERATOR: &str = "MatMulQ4_1";
+/// Weights per Q4_1 block.
+pub const BLOCK: usize = 32;
+/// Bytes of codes per block.
+const BLOCK_BYTES: usize = BLOCK / 2;
+/// Lanes of the accumulators (one AVX-512 register).
+const LANES: usize = 16;
+/// Output columns one task of the intra-op pool computes for one token: small tasks keep the two
+/// threads equally busy.
+const COLUMNS_PER_TOKEN_TASK: usize = 64;
+/// Tasks for several input rows: each packs the rows for its matrix product, so there are few.
+const PROMPT_TASKS: usize = 4;
+
+thread_local! {
+    /// Each pool thread's output part and dequantised weights, kept between calls so that a
+    /// prompt's megabytes are not mapped anew for every layer.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const {
+        std::cell::RefCell::new((Vec::new(), Vec::new()))
+    };
+}
+
+/// The domain to add to a session: the graphs that use the operator need it, the others ignore it.
+pub(crate) fn domain() -> ort::Result<OperatorDomain> {
+    OperatorDomain::new(DOMAIN)?.add(MatMulQ41)
+}
+
+struct MatMulQ41;
+
+impl Operator for MatMulQ41 {
+    type Kernel<'attr> = BoxedKernel<'attr>;
+
+    fn name(&self) -> &str {
+        OPERATOR
+    }
+
+    fn inputs(&self) -> impl IntoIterator<Item = OperatorInput> {
+        [
+            OperatorInput::required(TensorElementType::Float32),
+            OperatorInput::required(TensorElementType::Uint8),
+            OperatorInput::required(TensorElementType::Float32),
+        ]
+    }
+
+    fn outputs(&self) -> impl IntoIterator<Item = OperatorOutput> {
+        [OperatorOutput::required(TensorElementType::Float32)]
+    }
+
+    fn create_kernel<'attr>(&self, _: &KernelContext<'attr>) -> ort::Result<Self::Kernel<'attr>> {
+        Ok(Box::new(compute))
+    }
+}
+
+/// The kernel's entry: a panic (a bug here) becomes the node's error instead of unwinding into
+/// ONNX Runtime, which would abort the process.
+fn compute(ctx: &ComputeContext) -> ort::Result<()> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| compute_checked(ctx)))
+        .unwrap_or_else(|_| Err(panicked()))
+}
+
+fn panicked() -> ort::Error {
+    ort::Error::new(format!(
+        "{DOMAIN}.{OPERATOR}: the kernel panicked (a bug in aeronav; the panic message is on stderr)"
+    ))
+}
+
+fn compute_checked(ctx: &ComputeContext) -> ort::Result<()> {
+    let input = |i: usize, name: &str| {
+        ctx.input(i)?.ok_or_else(|| {
+            ort::Error::new(format!("{DOMAIN}.{OPERATOR}: input `{name}` is missing"))
+        })
+    };
+    let (x_input, codes_input, sm_input) =
+        (input(0, "x")?, input(1, "codes")?, input(2, "scale_min")?);
+    let (x_shape, x) = x_input.try_extract_tensor::<f32>()?;
+    let (c_shape, codes) = codes_input.try_extract_tensor::<u8>()?;
+    let (s_shape, scale_min) = sm_input.try_extract_tensor::<f32>()?;
+    let shape = Shapes::check(x_shape, c_shape, s_shape)
+        .map_err(|m| ort::Error::new(format!("{DOMAIN}.{OPERATOR}: {m}")))?;
+    let mut out_shape = x_shape.to_vec();
+    *out_shape.last_mut().expect("x has a last axis (checked)") = shape.n as i64;
+    let mut y_value = ctx
+        .output(0, out_shape)?
+        .ok_or_else(|| ort::Error::new(format!("{DOMAIN}.{OPERATOR}: output `y` is missing")))?;
+    let (_, y) = y_value.try_extract_tensor_mut::<f32>()?;
+    let weights = Weights {
+        codes,
+        scale_min,
+        blocks: shape.k / BLOCK,
+    };
+    let sums = block_sums(x);
+    let rows = Rows {
+        x,
+        sums: &sums,
+        m: shape.m,
+    };
+    let out = SharedOut(y.as_mut_ptr());
+    let per_task = match shape.m {
+        1 => COLUMNS_PER_TOKEN_TASK,
+        _ => shape.n.div_ceil(PROMPT_TASKS).next_multiple_of(LANES),
+    };
+    let tasks = shape.n.div_ceil(per_task);
+    let kernel = Kernel::detect();
+    let failed = std::sync::atomic::AtomicBool::new(false);
+    ctx.par_for(tasks, tasks, |task| {
+        let first = task * per_task;
+        let columns = first..(first + per_task).min(shape.n);
+        let run = || {
+            SCRATCH.with_borrow_mut(|(part, tile)| {
+                part.clear();
+                part.resize(shape.m * columns.len(), 0.0);
+                kernel.columns(&weights, &rows, columns.clone(), part, tile);
+                // SAFETY: each task writes only its own columns of `y`, which outlives `par_for`.
+                unsafe { out.write_columns(shape.n, columns.clone(), part) };
+            })
+        };
+        // The tasks run on ONNX Runtime's threads, which a panic must not unwind.
+        if std::panic::catch_unwind(std::panic::AssertUnwindSafe(run)).is_err() {
+            failed.store(true, std::sync::atomic::Ordering::Relaxed);
+        }
+    })?;
+    match failed.into_inner() {
+        true => Err(panicked()),
+        false => Ok(()),
+    }
+}
+
+/// The sizes `compute` works with, checked against each other.
+#[derive(Debug, Clone, Copy)]
+struct Shapes {
+    m: usize,
+    k: usize,
+    n: usize,
+}
+
+impl Shapes {
+    fn check(x: &[i64], codes: &[i64], scale_min: &[i64]) -> Result<Shapes, String> {
+        let k = match x.last() {
+            Some(&k) if k > 0 && (k as usize).is_multiple_of(BLOCK) => k as usize,
+            _ => {
+                return Err(format!(
+                    "`x` is {x:?}: expected [..., K] with K a positive multiple of {BLOCK}"
+                ))
+            }
+        };
+        let blocks = (k / BLOCK) as i64;
+        let n = match codes {
+            [n, b, bytes] if *n > 0 && *b == blocks && *bytes == BLOCK_BYTES as i64 => *n,
+            _ => {
+                return Err(format!(
+                    "`codes` is {codes:?}: expected u8 [N, {blocks}, {BLOCK_BYTES}] for K = {k}"
+                ))
+            }
+        };
+        if scale_min != [n, blocks, 2] {
+            return Err(format!(
+                "`scale_min` is {scale_min:?}: expected f32 [{n}, {blocks}, 2]"
+            ));
+        }
+        let m = x[..x.len() - 1].iter().product::<i64>() as usize;
+        Ok(Shapes {
+            m,
+            k,
+            n: n as usize,
+        })
+    }
+}
+
+/// One layer's weights as the operator receives them.
+struct Weights<'a> {
+    codes: &'a [u8],
+    scale_min: &'a [f32],
+    blocks: usize,
+}
+
+impl Weights<'_> {
+    fn row(&self, n: usize) -> (&[u8], &[f32]) {
+        let b = self.blocks;
+        (
+            &self.codes[n * b * BLOCK_BYTES..(n + 1) * b * BLOCK_BYTES],
+            &self.scale_min[n * b * 2..(n + 1) * b * 2],
+        )
+    }
+}
+
+/// The input rows, `[M, K]`, with their block sums.
+struct Rows<'a> {
+    x: &'a [f32],
+    sums: &'a [f32],
+    m: usize,
+}
+
+/// The sums of each input row over each block, `[M, K / 32]`.
+fn block_sums(x: &[f32]) -> Vec<f32> {
+    x.chunks_exact(BLOCK)
+        .map(|b| {
+            let mut s = 0.0f32;
+            for j in 0..BLOCK_BYTES {
+                s += b[j] + b[j + BLOCK_BYTES];
+            }
+            s
+        })
+        .collect()
+}
+
+/// `y`'s storage, written by the pool's tasks column range by column range.
+struct SharedOut(*mut f32);
+
+// SAFETY: tasks write disjoint columns (see `write_columns`).
+unsafe impl Sync for SharedOut {}
+unsafe impl Send for SharedOut {}
+
+impl SharedOut {
+    /// Copies `part` (`[M, columns.len()]`) into `columns` of the `[M, n]` output.
+    ///
+    /// # Safety
+    /// No other thread writes these columns meanwhile, and the output holds `M · n` floats.
+    unsafe fn write_columns(&self, n: usize, columns: std::ops::Range<usize>, part: &[f32]) {
+        let width = columns.len();
+        for (r, row) in part.chunks_exact(width).enumerate() {
+            let dst = self.0.add(r * n + columns.start);
+            std::ptr::copy_nonoverlapping(row.as_ptr(), dst, width);
+        }
+    }
+}
+
+/// The instruction set one token's products run with on this CPU.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kernel {
+    Portable,
+    #[cfg(target_arch = "x86_64")]
+    Avx2Fma,
+}
+
+impl Kernel {
+    fn detect() -> Kernel {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            return Kernel::Avx2Fma;
+        }
+        Kernel::Portable
+    }
+
+    /// `part[r, c] = y[r, columns.start + c]` for every input row `r`. One input row (decoding
+    /// a token) reads each weight once from its 4-bit codes; several (a prompt) dequantise the
+    /// columns' weights once and multiply them as one matrix.
+    fn columns(
+        self,
+        w: &Weights,
+        rows: &Rows,
+        columns: std::ops::Range<usize>,
+        part: &mut [f32],
+        tile: &mut Vec<f32>,
+    ) {
+        let &Rows { x, sums, m } = rows;
+        if m > 1 {
+            return columns_dequantised(w, x, m, columns, part, tile);
+        }
+        match self {
+            Kernel::Portable => {
+                for (c, n) in columns.enumerate() {
+                    let (codes, sm) = w.row(n);
+                    part[c] = dot_codes(codes, sm, x, sums);
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Fma => {
+                // Two weight rows at a time share the loads of x.
+                let mut c = 0;
+                let mut n = columns.start;
+                while n + 1 < columns.end {
+                    let (a, b) = (w.row(n), w.row(n + 1));
+                    // SAFETY: `detect` saw AVX2 and FMA on this CPU; the rows and x have the
+                    // lengths `Shapes::check` checked.
+                    let (ya, yb) = unsafe { dot_codes_pair_avx2(a, b, x, sums) };
+                    part[c] = ya;
+                    part[c + 1] = yb;
+                    c += 2;
+                    n += 2;
+                }
+                if n < columns.end {
+                    let a = w.row(n);
+                    // SAFETY: as above; the last row is paired with itself.
+                    part[c] = unsafe { dot_codes_pair_avx2(a, a, x, sums) }.0;
+                }
+            }
+        }
+    }
+}
+
+/// Several input rows: the columns' weights dequantised to f32, then one matrix product.
+fn columns_dequantised(
+    w: &Weights,
+    x: &[f32],
+    m: usize,
+    columns: std::ops::Range<usize>,
+    part: &mut [f32],
+    tile: &mut Vec<f32>,
+) {
+    let k = w.blocks * BLOCK;
+    let width = columns.len();
+    tile.resize(width * k, 0.0);
+    for (t, n) in columns.enumerate() {
+        let (codes, sm) = w.row(n);
+        dequantise(codes, sm, &mut tile[t * k..(t + 1) * k]);
+    }
+    let x = ndarray::ArrayView2::from_shape((m, k), x).expect("x holds M rows of K");
+    let tile = ndarray::ArrayView2::from_shape((width, k), &tile[..]).expect("tile sized above");
+    let mut out = ndarray::ArrayViewMut2::from_shape((m, width), part).expect("part holds M rows");
+    ndarray::linalg::general_mat_mul(1.0, &x, &tile.t(), 0.0, &mut out);
+}
+
+/// One output of one input row, from the codes: per block, `d · Σ q·x` in 16 lanes (fused
+/// multiply-adds), plus `m · Σ x`.
+#[inline(always)]
+fn dot_codes(codes: &[u8], sm: &[f32], x: &[f32], sums: &[f32]) -> f32 {
+    let mut acc = [0.0f32; LANES];
+    let mut offset = 0.0f32;
+    for ((block, xb), (dm, s)) in codes
+        .chunks_exact(BLOCK_BYTES)
+        .zip(x.chunks_exact(BLOCK))
+        .zip(sm.chunks_exact(2).zip(sums))
+    {
+        for j in 0..LANES {
+            let lo = (block[j] & 0x0f) as f32;
+            let hi = (block[j] >> 4) as f32;
+            let t = hi.mul_add(xb[j + LANES], lo * xb[j]);
+            acc[j] = dm[0].mul_add(t, acc[j]);
+        }
+        offset = dm[1].mul_add(*s, offset);
+    }
+    lane_sum(&acc) + offset
+}
+
+/// `dot_codes` of two weight rows in AVX2 and FMA, operation for operation (lanes 0 – 7 and
+/// 8 – 15 in two registers, the same lane sum), so it gives the same bits.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_codes_pair_avx2(
+    (codes_a, sm_a): (&[u8], &[f32]),
+    (codes_b, sm_b): (&[u8], &[f32]),
+    x: &[f32],
+    sums: &[f32],
+) -> (f32, f32) {
+    use std::arch::x86_64::*;
+    let blocks = sums.len();
+    debug_assert!(codes_a.len() == blocks * BLOCK_BYTES && codes_b.len() == codes_a.len());
+    debug_assert!(
+        x.len() == blocks * BLOCK && sm_a.len() == 2 * blocks && sm_b.len() == sm_a.len()
+    );
+    let nibble = _mm256_set1_epi32(0x0f);
+    let zero = _mm256_setzero_ps();
+    let (mut acc_a0, mut acc_a1, mut acc_b0, mut acc_b1) = (zero, zero, zero, zero);
+    let (mut offset_a, mut offset_b) = (0.0f32, 0.0f32);
+    for b in 0..blocks {
+        let xp = x.as_ptr().add(b * BLOCK);
+        let (x_lo0, x_lo1) = (_mm256_loadu_ps(xp), _mm256_loadu_ps(xp.add(8)));
+        let (x_hi0, x_hi1) = (
+            _mm256_loadu_ps(xp.add(LANES)),
+            _mm256_loadu_ps(xp.add(LANES + 8)),
+        );
+        let s = *sums.get_unchecked(b);
+        for (codes, sm, acc0, acc1, offset) in [
+            (codes_a, sm_a, &mut acc_a0, &mut acc_a1, &mut offset_a),
+            (codes_b, sm_b, &mut acc_b0, &mut acc_b1, &mut offset_b),
+        ] {
+            // Bytes 0 – 7 hold codes 0 – 7 and 16 – 23, bytes 8 – 15 codes 8 – 15 and 24 – 31.
+            let p = codes.as_ptr().add(b * BLOCK_BYTES);
+            let bytes0 = _mm256_cvtepu8_epi32(_mm_loadl_epi64(p as *const __m128i));
+            let bytes1 = _mm256_cvtepu8_epi32(_mm_loadl_epi64(p.add(8) as *const __m128i));
+            let lo0 = _mm256_cvtepi32_ps(_mm256_and_si256(bytes0, nibble));
+            let hi0 = _mm256_cvtepi32_ps(_mm256_srli_epi32(bytes0, 4));
+            let lo1 = _mm256_cvtepi32_ps(_mm256_and_si256(bytes1, nibble));
+            let hi1 = _mm256_cvtepi32_ps(_mm256_srli_epi32(bytes1, 4));
+            let t0 = _mm256_fmadd_ps(hi0, x_hi0, _mm256_mul_ps(lo0, x_lo0));
+            let t1 = _mm256_fmadd_ps(hi1, x_hi1, _mm256_mul_ps(lo1, x_lo1));
+            let d = _mm256_set1_ps(*sm.get_unchecked(2 * b));
+            *acc0 = _mm256_fmadd_ps(d, t0, *acc0);
+            *acc1 = _mm256_fmadd_ps(d, t1, *acc1);
+            *offset = sm.get_unchecked(2 * b + 1).mul_add(s, *offset);
+        }
+    }
+    (
+        lane_sum_avx2(acc_a0, acc_a1) + offset_a,
+        lane_sum_avx2(acc_b0, acc_b1) + offset_b,
+    )
+}
+
+/// `lane_sum` of lanes 0 – 7 and 8 – 15: half[j] = acc[j] + acc[j + 8], quarter[j] = half[j] +
+/// half[j + 4], then (q0 + q2) + (q1 + q3).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn lane_sum_avx2(acc0: std::arch::x86_64::__m256, acc1: std::arch::x86_64::__m256) -> f32 {
+    use std::arch::x86_64::*;
+    let half = _mm256_add_ps(acc0, acc1);
+    let quarter = _mm_add_ps(_mm256_castps256_ps128(half), _mm256_extractf128_ps(half, 1));
+    let pairs = _mm_add_ps(quarter, _mm_movehl_ps(quarter, quarter));
+    _mm_cvtss_f32(_mm_add_ss(pairs, _mm_shuffle_ps(pairs, pairs, 1)))
+}
+
+/// `d · q + m` for each weight of a row.
+fn dequantise(codes: &[u8], sm: &[f32], out: &mut [f32]) {
+    for ((block, dm), o) in codes
+        .chunks_exact(BLOCK_BYTES)
+        .zip(sm.chunks_exact(2))
+        .zip(out.chunks_exact_mut(BLOCK))
+    {
+        for j in 0..LANES {
+            o[j] = dm[0] * (block[j] & 0x0f) as f32 + dm[1];
+            o[j + LANES] = dm[0] * (block[j] >> 4) as f32 + dm[1];
+        }
+    }
+}
+
+fn lane_sum(acc: &[f32; LANES]) -> f32 {
+    let mut half = [0.0f32; LANES / 2];
+    for j in 0..LANES / 2 {
+        half[j] = acc[j] + acc[j + LANES / 2];
+    }
+    let mut quarter = [0.0f32; LANES / 4];
+    for j in 0..LANES / 4 {
+        quarter[j] = half[j] + half[j + LANES / 4];
+    }
+    (quarter[0] + quarter[2]) + (quarter[1] + quarter[3])
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Weights and input of one small layer, with codes, scales and minimums of every kind.
+    fn layer(m: usize, k: usize, n: usize) -> (Vec<u8>, Vec<f32>, Vec<f32>) {
+        let mut state = 0x2545_f491u32;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            state
+        };
+        let codes = (0..n * k / 2).map(|_| next() as u8).collect();
+        let sm = (0..n * k / BLOCK * 2)
+            .map(|_| (next() % 2001) as f32 / 1000.0 - 1.0)
+            .collect();
+        let x = (0..m * k)
+            .map(|_| (next() % 4001) as f32 / 1000.0 - 2.0)
+            .collect();
+        (codes, sm, x)
+    }
+
+    /// The product in f64 from the weights' definition.
+    fn reference(codes: &[u8], sm: &[f32], x: &[f32], m: usize, k: usize, n: usize) -> Vec<f64> {
+        let mut y = vec![0.0; m * n];
+        for r in 0..m {
+            for c in 0..n {
+                let mut acc = 0.0f64;
+                for i in 0..k {
+                    let (b, j) = (i / BLOCK, i % BLOCK);
+                    let byte = codes[(c * k / BLOCK + b) * BLOCK_BYTES + j % BLOCK_BYTES];
+                    let q = if j < BLOCK_BYTES {
+                        byte & 15
+                    } else {
+                        byte >> 4
+                    };
+                    let base = (c * k / BLOCK + b) * 2;
+                    let weight = sm[base] as f64 * q as f64 + sm[base + 1] as f64;
+                    acc += weight * x[r * k + i] as f64;
+                }
+                y[r * n + c] = acc;
+            }
+        }
+        y
+    }
+
+    fn run(
+        kernel: Kernel,
+        codes: &[u8],
+        sm: &[f32],
+        x: &[f32],
+        m: usize,
+        k: usize,
+        n: usize,
+    ) -> Vec<f32> {
+        let w = Weights {
+            codes,
+            scale_min: sm,
+            blocks: k / BLOCK,
+        };
+        let sums = block_sums(x);
+        let mut y = vec![0.0; m * n];
+        let rows = Rows { x, sums: &sums, m };
+        kernel.columns(&w, &rows, 0..n, &mut y, &mut Vec::new());
+        y
+    }
+
+    #[test]
+    fn products_match_the_q4_1_definition_for_one_and_several_rows() {
+        let (k, n) = (96, 7);
+        for m in [1, 3] {
+            let (codes, sm, x) = layer(m, k, n);
+            let want = reference(&codes, &sm, &x, m, k, n);
+            let got = run(Kernel::detect(), &codes, &sm, &x, m, k, n);
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
+                    "m = {m}: {g} against {w}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn every_instruction_set_gives_the_same_bits() {
+        let (m, k, n) = (2, 64, 5);
+        let (codes, sm, x) = layer(m, k, n);
+        let portable = run(Kernel::Portable, &codes, &sm, &x, m, k, n);
+        let one_row = run(Kernel::Portable, &codes, &sm, &x[..k], 1, k, n);
+        let detected = Kernel::detect();
+        assert_eq!(
+            run(detected, &codes, &sm, &x, m, k, n),
+            portable,
+            "{detected:?}"
+        );
+        assert_eq!(
+            run(detected, &codes, &sm, &x[..k], 1, k, n),
+            one_row,
+            "{detected:?}"
+        );
+    }
+
+    #[test]
+    fn shapes_that_do_not_fit_are_named() {
+        let e = Shapes::check(&[1, 40], &[3, 1, 16], &[3, 1, 2]).unwrap_err();
+        assert!(e.contains("`x`") && e.contains("multiple of 32"), "{e}");
+        let e = Shapes::check(&[1, 64], &[3, 1, 16], &[3, 2, 2]).unwrap_err();
+        assert!(e.contains("`codes`") && e.contains("[N, 2, 16]"), "{e}");
+        let e = Shapes::check(&[1, 64], &[3, 2, 16], &[3, 1, 2]).unwrap_err();
+        assert!(e.contains("`scale_min`") && e.contains("[3, 2, 2]"), "{e}");
+        let s = Shapes::check(&[2, 5, 64], &[3, 2, 16], &[3, 2, 2]).unwrap();
+        assert_eq!((s.m, s.k, s.n), (10, 64, 3));
+    }
+}
