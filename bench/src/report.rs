@@ -28,7 +28,13 @@ pub struct Report {
     pub pipelines: Vec<PipelineResult>,
     pub history: Option<HistorySeries>,
     pub generation: Vec<GenerationResult>,
+    /// The 4-bit decoder variant closest to its bandwidth bound (the target's), from
+    /// `decoder_bounds`.
     pub decoder_bound: Option<DecoderBound>,
+    /// Every 4-bit decoder variant of the bundle against its bound (absent from runs before
+    /// session 14, which measured `q4` only).
+    #[serde(default)]
+    pub decoder_bounds: Vec<DecoderBound>,
     pub vision: Option<VisionResult>,
     pub cold_start: Option<ColdStartResult>,
     pub bandwidth: Bandwidth,
@@ -322,7 +328,11 @@ impl Report {
                 }
             }
         }
-        if let Some(b) = &self.decoder_bound {
+        let bounds = match (&self.decoder_bounds[..], &self.decoder_bound) {
+            ([], Some(b)) => std::slice::from_ref(b),
+            (all, _) => all,
+        };
+        for b in bounds {
             let _ = writeln!(
                 s,
                 "\n{} decoder: {:.0} MB of weights at {:.1} GB/s ({}) bound decoding at {:.1} tokens/s; measured {:.1} tokens/s, {:.2}× below the bound.",

@@ -31,6 +31,9 @@ use crate::stats::{median, ratio, StepSummary, StepTiming};
 
 /// History lengths the report lists.
 pub const HISTORY_POINTS: [usize; 4] = [1, 10, 50, 100];
+/// The bundle's 4-bit decoder variants the benchmark measures when they are there: `q4` on ONNX
+/// Runtime's `MatMulNBits`, `q4_aeronav` on aeronav's Q4_1 operator (`aeronav_core::q4_kernel`).
+pub const FOUR_BIT_DECODERS: [&str; 2] = ["q4", "q4_aeronav"];
 
 pub struct SuiteOptions {
     pub bundle: PathBuf,
@@ -514,7 +517,7 @@ fn targets(r: &Report) -> Vec<Target> {
         )),
     }
     out.push(target(
-        "q4 decode: bandwidth bound / measured tokens/s".into(),
+        "4-bit decode, the variant nearest its bound: bandwidth bound / measured tokens/s".into(),
         r.decoder_bound.as_ref().map(|b| b.ratio),
         "≤ 2",
         |v| v <= 2.0,
@@ -560,36 +563,47 @@ pub fn run_suite(opts: &SuiteOptions, log: &mut dyn FnMut(&str)) -> Result<Repor
         plan.generation_tokens,
         plan.generation_reps,
     )?];
-    let has_q4 = Bundle::open(&opts.bundle)?
+    let decoder_variants = Bundle::open(&opts.bundle)?
         .manifest
         .variants
         .get("decoder")
-        .is_some_and(|v| v.contains_key("q4"));
-    if has_q4 {
-        log("generation: q4 decoder");
-        generation.push(bench_generation(
-            &opts.bundle,
-            Some("q4"),
-            opts.ort_lib.as_deref(),
-            &instruction,
-            plan.generation_tokens,
-            plan.generation_reps,
-        )?);
+        .cloned()
+        .unwrap_or_default();
+    for variant in FOUR_BIT_DECODERS {
+        if decoder_variants.contains_key(variant) {
+            log(&format!("generation: {variant} decoder"));
+            generation.push(bench_generation(
+                &opts.bundle,
+                Some(variant),
+                opts.ort_lib.as_deref(),
+                &instruction,
+                plan.generation_tokens,
+                plan.generation_reps,
+            )?);
+        }
     }
 
     log("memory bandwidth");
     let bandwidth = stream_read(plan.bandwidth_bytes, DEFAULT_INTRA_THREADS, 7);
-    let decoder_bound = generation.iter().find(|g| g.variant == "q4").map(|g| {
-        let bound = bandwidth.gb_per_s * 1e9 / g.weight_bytes as f64;
-        DecoderBound {
-            variant: g.variant.clone(),
-            weight_bytes: g.weight_bytes,
-            bandwidth_gb_per_s: bandwidth.gb_per_s,
-            bound_tokens_per_s: bound,
-            measured_tokens_per_s: g.decode_tokens_per_s,
-            ratio: bound / g.decode_tokens_per_s,
-        }
-    });
+    let decoder_bounds: Vec<DecoderBound> = generation
+        .iter()
+        .filter(|g| FOUR_BIT_DECODERS.contains(&g.variant.as_str()))
+        .map(|g| {
+            let bound = bandwidth.gb_per_s * 1e9 / g.weight_bytes as f64;
+            DecoderBound {
+                variant: g.variant.clone(),
+                weight_bytes: g.weight_bytes,
+                bandwidth_gb_per_s: bandwidth.gb_per_s,
+                bound_tokens_per_s: bound,
+                measured_tokens_per_s: g.decode_tokens_per_s,
+                ratio: bound / g.decode_tokens_per_s,
+            }
+        })
+        .collect();
+    let decoder_bound = decoder_bounds
+        .iter()
+        .min_by(|a, b| a.ratio.total_cmp(&b.ratio))
+        .cloned();
 
     let first_view = aerial.result.dump.join("views/0000.npy");
     let vision = match &reference {
@@ -621,6 +635,7 @@ pub fn run_suite(opts: &SuiteOptions, log: &mut dyn FnMut(&str)) -> Result<Repor
         history: Some(history),
         generation,
         decoder_bound,
+        decoder_bounds,
         vision,
         cold_start,
         bandwidth,

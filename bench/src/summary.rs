@@ -201,7 +201,7 @@ fn rows(runs: &[Run]) -> Vec<Row> {
             })
         });
     }
-    for variant in ["fp32", "q4"] {
+    for variant in std::iter::once("fp32").chain(crate::suite::FOUR_BIT_DECODERS) {
         add(&format!("{variant} decoder, decode (tokens/s)"), 1, &|r| {
             r.generation
                 .iter()
@@ -228,9 +228,19 @@ fn rows(runs: &[Run]) -> Vec<Row> {
     add("memory bandwidth, 2 threads (GB/s)", 1, &|r| {
         r.decoder_bound.as_ref().map(|d| d.bandwidth_gb_per_s)
     });
-    add("q4 decode: bandwidth bound / measured", 2, &|r| {
-        r.decoder_bound.as_ref().map(|d| d.ratio)
-    });
+    for variant in crate::suite::FOUR_BIT_DECODERS {
+        add(
+            &format!("{variant} decode: bandwidth bound / measured"),
+            2,
+            &|r| {
+                r.decoder_bounds
+                    .iter()
+                    .chain(&r.decoder_bound)
+                    .find(|d| d.variant == variant)
+                    .map(|d| d.ratio)
+            },
+        );
+    }
     out
 }
 
