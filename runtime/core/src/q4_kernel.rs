@@ -2,17 +2,19 @@
 //! the custom operator `ai.aeronav.MatMulQ4_1`.
 //!
 //! ONNX Runtime 1.31's `MatMulNBits` with fp32 activations dequantises its weights before every
-//! product, so one decoded token costs several times the time it takes to read the weights (about
-//! 200 µs for a 576 × 3072 projection whose codes are 0.9 MB), and Q4_1's per-block minimum needs
-//! an extra correction around it (models/BUILDER.md). This kernel computes Q4_1 directly:
+//! product, so one decoded token costs several times the time it takes to read the weights, and
+//! Q4_1's per-block minimum needs an extra correction around it (models/BUILDER.md, "q4_aeronav
+//! variant"). This kernel computes Q4_1 directly:
 //! `y[r, n] = Σ_b d[n,b] · Σ_j q[n,b,j] · x[r, 32b + j] + m[n,b] · Σ_j x[r, 32b + j]`.
 //!
 //! Inputs: `x` f32 `[..., K]`; `codes` u8 `[N, K/32, 16]`, where byte `j` of a block holds code
 //! `j` in its low nibble and code `j + 16` in its high one; `scale_min` f32 `[N, K/32, 2]`, each
 //! block's `d` and `m`. Output: f32 `[..., N]`.
 //!
-//! Every product is an f32 multiply and every sum an f32 add in a fixed order (no fused
-//! multiply-add), so the AVX-512, AVX2 and portable forms give the same bits.
+//! One token's products (one input row) use fused multiply-adds in a fixed order, in AVX2 + FMA
+//! where the CPU has them and in portable code (`f32::mul_add`) elsewhere: both give the same
+//! bits. Several rows (a prompt) go through a dequantised f32 matrix product, whose order is the
+//! matrix library's.
 
 use ort::operator::{
     BoxedKernel, ComputeContext, KernelContext, Operator, OperatorDomain, OperatorInput,
