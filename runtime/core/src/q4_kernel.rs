@@ -280,7 +280,7 @@ impl Kernel {
     ) {
         let &Rows { x, sums, m } = rows;
         if m > 1 {
-            return columns_dequantised(w, x, m, columns, part, tile);
+            return self.columns_dequantised(w, x, m, columns, part, tile);
         }
         match self {
             Kernel::Portable => {
@@ -312,28 +312,37 @@ impl Kernel {
             }
         }
     }
-}
 
-/// Several input rows: the columns' weights dequantised to f32, then one matrix product.
-fn columns_dequantised(
-    w: &Weights,
-    x: &[f32],
-    m: usize,
-    columns: std::ops::Range<usize>,
-    part: &mut [f32],
-    tile: &mut Vec<f32>,
-) {
-    let k = w.blocks * BLOCK;
-    let width = columns.len();
-    tile.resize(width * k, 0.0);
-    for (t, n) in columns.enumerate() {
-        let (codes, sm) = w.row(n);
-        dequantise(codes, sm, &mut tile[t * k..(t + 1) * k]);
+    /// Several input rows: the columns' weights dequantised to f32, then one matrix product.
+    fn columns_dequantised(
+        self,
+        w: &Weights,
+        x: &[f32],
+        m: usize,
+        columns: std::ops::Range<usize>,
+        part: &mut [f32],
+        tile: &mut Vec<f32>,
+    ) {
+        let k = w.blocks * BLOCK;
+        let width = columns.len();
+        tile.resize(width * k, 0.0);
+        for (t, n) in columns.enumerate() {
+            let (codes, sm) = w.row(n);
+            let row = &mut tile[t * k..(t + 1) * k];
+            match self {
+                Kernel::Portable => dequantise(codes, sm, row),
+                // SAFETY: `detect` saw AVX2 and FMA on this CPU.
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Avx2Fma => unsafe { dequantise_avx2(codes, sm, row) },
+            }
+        }
+        let x = ndarray::ArrayView2::from_shape((m, k), x).expect("x holds M rows of K");
+        let tile =
+            ndarray::ArrayView2::from_shape((width, k), &tile[..]).expect("tile sized above");
+        let mut out =
+            ndarray::ArrayViewMut2::from_shape((m, width), part).expect("part holds M rows");
+        ndarray::linalg::general_mat_mul(1.0, &x, &tile.t(), 0.0, &mut out);
     }
-    let x = ndarray::ArrayView2::from_shape((m, k), x).expect("x holds M rows of K");
-    let tile = ndarray::ArrayView2::from_shape((width, k), &tile[..]).expect("tile sized above");
-    let mut out = ndarray::ArrayViewMut2::from_shape((m, width), part).expect("part holds M rows");
-    ndarray::linalg::general_mat_mul(1.0, &x, &tile.t(), 0.0, &mut out);
 }
 
 /// One output of one input row, from the codes: per block, `d · Σ q·x` in 16 lanes (fused
@@ -433,8 +442,31 @@ fn dequantise(codes: &[u8], sm: &[f32], out: &mut [f32]) {
         .zip(out.chunks_exact_mut(BLOCK))
     {
         for j in 0..LANES {
-            o[j] = dm[0] * (block[j] & 0x0f) as f32 + dm[1];
-            o[j + LANES] = dm[0] * (block[j] >> 4) as f32 + dm[1];
+            o[j] = dm[0].mul_add((block[j] & 0x0f) as f32, dm[1]);
+            o[j + LANES] = dm[0].mul_add((block[j] >> 4) as f32, dm[1]);
+        }
+    }
+}
+
+/// `dequantise` in AVX2 and FMA (the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dequantise_avx2(codes: &[u8], sm: &[f32], out: &mut [f32]) {
+    use std::arch::x86_64::*;
+    let blocks = sm.len() / 2;
+    debug_assert!(codes.len() == blocks * BLOCK_BYTES && out.len() == blocks * BLOCK);
+    let nibble = _mm256_set1_epi32(0x0f);
+    for b in 0..blocks {
+        let p = codes.as_ptr().add(b * BLOCK_BYTES);
+        let d = _mm256_set1_ps(*sm.get_unchecked(2 * b));
+        let m = _mm256_set1_ps(*sm.get_unchecked(2 * b + 1));
+        let o = out.as_mut_ptr().add(b * BLOCK);
+        for half in 0..2 {
+            let bytes = _mm256_cvtepu8_epi32(_mm_loadl_epi64(p.add(8 * half) as *const __m128i));
+            let lo = _mm256_cvtepi32_ps(_mm256_and_si256(bytes, nibble));
+            let hi = _mm256_cvtepi32_ps(_mm256_srli_epi32(bytes, 4));
+            _mm256_storeu_ps(o.add(8 * half), _mm256_fmadd_ps(d, lo, m));
+            _mm256_storeu_ps(o.add(LANES + 8 * half), _mm256_fmadd_ps(d, hi, m));
         }
     }
 }
