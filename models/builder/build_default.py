@@ -396,7 +396,7 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
         "default",
         "Pretrained backbones from pinned PyPI packages: EfficientNet-Lite0 ImageNet vision tokens "
         "(variant: DINOv2 ViT-S/14), all-MiniLM-L6-v2 int8 text encoder, SmolLM2-135M-Instruct decoder "
-        "with KV cache (variant: 4-bit MatMulNBits).",
+        "with KV cache (variants: 4-bit on MatMulNBits, 4-bit on aeronav's own MatMulQ4_1).",
         bundle_dir=out,
     )
     mf.add_graph(m, "vision", out / "vision.onnx", *VISION_IO,

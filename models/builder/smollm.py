@@ -121,6 +121,9 @@ class Fp32Linear:
         return self.g.op("MatMul", [x, self.g.weight(name + ".weight_t", weight.T)], name=name)
 
 
+Q4_BLOCK = 32  # weights per Q4_1 block
+
+
 def q4_1_blocks(tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Raw Q4_1 blocks of a GGUF tensor: codes [rows, blocks, 32] uint8, scale d and min m [rows, blocks]."""
     raw = np.asarray(tensor.data, dtype=np.uint8)
@@ -131,6 +134,15 @@ def q4_1_blocks(tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     qs = blocks[..., 4:20]
     codes = np.concatenate([qs & 0x0F, qs >> 4], axis=-1)  # element j < 16 in the low nibble of byte j
     return codes, d, m
+
+
+def checked_blocks(name: str, weight: np.ndarray, raw: tuple) -> tuple:
+    """N, K and the Q4_1 blocks (codes, d, m) of a linear layer, which must cover its weight."""
+    n, k = weight.shape
+    codes, d, m = raw
+    if codes.shape != (n, k // Q4_BLOCK, Q4_BLOCK):
+        raise DecoderBuildError(f"{name}: Q4_1 blocks {codes.shape} do not match weight {weight.shape}")
+    return n, k, codes, d, m
 
 
 class Q4Linear:
@@ -148,7 +160,7 @@ class Q4Linear:
     here, but logits move by up to ~1 (measured), so the default keeps fp32 activations (no attribute).
     """
 
-    BLOCK = 32
+    BLOCK = Q4_BLOCK
 
     def __init__(self, g: GraphBuilder, zero_points: str = "uint8", accuracy_level: int | None = None,
                  flat: bool = False):
@@ -175,10 +187,7 @@ class Q4Linear:
     def __call__(self, x: str, name: str, weight: np.ndarray, raw=None) -> str:
         if raw is None:
             return Fp32Linear(self.g)(x, name, weight)
-        n, k = weight.shape
-        codes, d, m = raw
-        if codes.shape != (n, k // self.BLOCK, self.BLOCK):
-            raise DecoderBuildError(f"{name}: Q4_1 blocks {codes.shape} do not match weight {weight.shape}")
+        n, k, codes, d, m = checked_blocks(name, weight, raw)
         d64, m64 = d.astype(np.float64), m.astype(np.float64)
         safe_d = np.where(d64 != 0, d64, 1.0)
         attrs = {"K": k, "N": n, "bits": 4, "block_size": self.BLOCK}
@@ -223,7 +232,7 @@ class AeronavQ41Linear:
 
     DOMAIN = "ai.aeronav"
     OPERATOR = "MatMulQ4_1"
-    BLOCK = 32
+    BLOCK = Q4_BLOCK
 
     def __init__(self, g: GraphBuilder):
         self.g = g
@@ -231,10 +240,7 @@ class AeronavQ41Linear:
     def __call__(self, x: str, name: str, weight: np.ndarray, raw=None) -> str:
         if raw is None:
             return Fp32Linear(self.g)(x, name, weight)
-        n, k = weight.shape
-        codes, d, m = raw
-        if codes.shape != (n, k // self.BLOCK, self.BLOCK):
-            raise DecoderBuildError(f"{name}: Q4_1 blocks {codes.shape} do not match weight {weight.shape}")
+        _, _, codes, d, m = checked_blocks(name, weight, raw)
         half = self.BLOCK // 2
         packed = (codes[..., :half] | (codes[..., half:] << 4)).astype(np.uint8)
         scale_min = np.stack([d, m], axis=-1).astype(np.float32)
