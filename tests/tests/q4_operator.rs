@@ -36,8 +36,8 @@ fn the_operator_computes_q4_1_layers_and_names_the_input_that_does_not_fit() {
     let n = want.len() / rows;
     let loaded = load(dir.path(), None);
     let layer = loaded.graph("projector").unwrap();
-    // Several rows take the prompt path, one row the per-token one.
-    for (label, first, count) in [("all rows", 0, rows), ("one row", 1, 1)] {
+    // Several rows take the prompt path, one row the per-token one; no rows give an empty output.
+    for (label, first, count) in [("all rows", 0, rows), ("one row", 1, 1), ("no rows", 0, 0)] {
         let input = Tensor::f32([1, count, k], xs[first * k..(first + count) * k].to_vec());
         let y = layer
             .run(&[("features", &input)])

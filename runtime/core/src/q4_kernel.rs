@@ -30,7 +30,7 @@ pub const OPERATOR: &str = "MatMulQ4_1";
 pub const BLOCK: usize = 32;
 /// Bytes of codes per block.
 const BLOCK_BYTES: usize = BLOCK / 2;
-/// Lanes of the accumulators (one AVX-512 register).
+/// Lanes of the accumulators (two AVX2 registers).
 const LANES: usize = 16;
 /// Output columns one task of the intra-op pool computes for one token: small tasks keep the two
 /// threads equally busy.
@@ -109,6 +109,9 @@ fn compute_checked(ctx: &ComputeContext) -> ort::Result<()> {
         .output(0, out_shape)?
         .ok_or_else(|| ort::Error::new(format!("{DOMAIN}.{OPERATOR}: output `y` is missing")))?;
     let (_, y) = y_value.try_extract_tensor_mut::<f32>()?;
+    if shape.m == 0 {
+        return Ok(()); // no rows, an empty output
+    }
     let weights = Weights {
         codes,
         scale_min,
