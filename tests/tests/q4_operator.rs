@@ -67,3 +67,29 @@ fn the_operator_computes_q4_1_layers_and_names_the_input_that_does_not_fit() {
         "{message}"
     );
 }
+
+/// Sessions created at once from several threads, the first of this process among them: ONNX
+/// Runtime's table of custom domains is entered without a lock, so the first session that adds
+/// aeronav's is created alone (`q4_kernel::registering`), and every load succeeds.
+#[test]
+fn bundles_loaded_from_several_threads_at_once_all_open() {
+    let dir = tempfile::tempdir().unwrap();
+    run_python(
+        "models/builder/parity/q4_operator.py",
+        &["--out", dir.path().to_str().unwrap()],
+    );
+    let start = std::sync::Barrier::new(8);
+    std::thread::scope(|scope| {
+        let loads: Vec<_> = (0..8)
+            .map(|_| {
+                scope.spawn(|| {
+                    start.wait();
+                    load(dir.path(), None).graph("projector").is_ok()
+                })
+            })
+            .collect();
+        for l in loads {
+            assert!(l.join().unwrap());
+        }
+    });
+}

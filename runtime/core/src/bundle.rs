@@ -844,8 +844,7 @@ pub(crate) fn open_session(
             )
             .map_err(|e| Error::ort(ctx(), e))?;
     }
-    builder
-        .commit_from_file(path)
+    crate::q4_kernel::registering(|| builder.commit_from_file(path))
         .map_err(|e| Error::ort(ctx(), e))
 }
 

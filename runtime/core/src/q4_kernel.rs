@@ -51,6 +51,29 @@ pub(crate) fn domain() -> ort::Result<OperatorDomain> {
     OperatorDomain::new(DOMAIN)?.add(MatMulQ41)
 }
 
+/// Whether a session with the domain has been created in this process.
+static REGISTERED: std::sync::atomic::AtomicBool = std::sync::atomic::AtomicBool::new(false);
+static FIRST_REGISTRATION: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+/// Creates a session whose options hold the domain. ONNX Runtime enters a session's custom
+/// domains in a process-wide table with a check followed by an unguarded insert, so sessions
+/// created at once before the domain is there can fail ("already exist") or race on the table:
+/// until one has been created, they are created one at a time.
+pub(crate) fn registering<T, E>(create: impl FnOnce() -> Result<T, E>) -> Result<T, E> {
+    use std::sync::atomic::Ordering;
+    if REGISTERED.load(Ordering::Acquire) {
+        return create();
+    }
+    let _alone = FIRST_REGISTRATION
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let created = create();
+    if created.is_ok() {
+        REGISTERED.store(true, Ordering::Release);
+    }
+    created
+}
+
 struct MatMulQ41;
 
 impl Operator for MatMulQ41 {
