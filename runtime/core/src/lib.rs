@@ -3,7 +3,8 @@
 //! It opens model bundles (a directory with `manifest.json`, ONNX graphs, tokenizers and plugin
 //! configuration), verifies every pinned file, loads ONNX Runtime once per process, opens one session
 //! per graph and checks each graph against the contract of its role. Pipelines and generation build on
-//! the [`bundle::LoadedBundle`] this crate produces.
+//! the [`bundle::LoadedBundle`] this crate produces. Every session can run aeronav's own 4-bit
+//! operator ([`q4_kernel`]), which the default bundle's `q4_aeronav` decoder uses.
 
 pub mod bundle;
 pub mod contract;
