@@ -11,6 +11,16 @@ use aeronav_core::npy::read_npy;
 use aeronav_core::tensor::Tensor;
 use aeronav_tests::run_python;
 
+/// A fresh one-layer bundle from `q4_operator.py`, in a temporary directory.
+fn probe_bundle() -> tempfile::TempDir {
+    let dir = tempfile::tempdir().unwrap();
+    run_python(
+        "models/builder/parity/q4_operator.py",
+        &["--out", dir.path().to_str().unwrap()],
+    );
+    dir
+}
+
 fn load(dir: &Path, variant: Option<&str>) -> LoadedBundle {
     let mut options = LoadOptions {
         graph_cache: GraphCache::Off,
@@ -24,11 +34,7 @@ fn load(dir: &Path, variant: Option<&str>) -> LoadedBundle {
 
 #[test]
 fn the_operator_computes_q4_1_layers_and_names_the_input_that_does_not_fit() {
-    let dir = tempfile::tempdir().unwrap();
-    run_python(
-        "models/builder/parity/q4_operator.py",
-        &["--out", dir.path().to_str().unwrap()],
-    );
+    let dir = probe_bundle();
     let x = read_npy(&dir.path().join("x.npy")).unwrap();
     let want = read_npy(&dir.path().join("y.npy")).unwrap();
     let (rows, k) = (x.shape[0], x.shape[1]);
@@ -73,11 +79,7 @@ fn the_operator_computes_q4_1_layers_and_names_the_input_that_does_not_fit() {
 /// aeronav's is created alone (`q4_kernel::registering`), and every load succeeds.
 #[test]
 fn bundles_loaded_from_several_threads_at_once_all_open() {
-    let dir = tempfile::tempdir().unwrap();
-    run_python(
-        "models/builder/parity/q4_operator.py",
-        &["--out", dir.path().to_str().unwrap()],
-    );
+    let dir = probe_bundle();
     let start = std::sync::Barrier::new(8);
     std::thread::scope(|scope| {
         let loads: Vec<_> = (0..8)
