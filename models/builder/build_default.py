@@ -291,7 +291,7 @@ def build_decoder_q4_aeronav(b: Builder) -> dict:
     """The 4-bit decoder on aeronav's own Q4_1 operator. Plain onnxruntime cannot run it, so the
     build checks what it can without the kernel: every layer's packed codes, scales and minimums
     give back the GGUF's dequantised weights exactly. The France check runs in aeronav's tests
-    (tests/tests/decoder_q4_kernel.rs)."""
+    (tests/tests/generate_default.rs)."""
     import gguf
 
     from builder import smollm
