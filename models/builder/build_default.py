@@ -396,7 +396,8 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
         "default",
         "Pretrained backbones from pinned PyPI packages: EfficientNet-Lite0 ImageNet vision tokens "
         "(variant: DINOv2 ViT-S/14), all-MiniLM-L6-v2 int8 text encoder, SmolLM2-135M-Instruct decoder "
-        "with KV cache (variants: 4-bit on MatMulNBits, 4-bit on aeronav's own MatMulQ4_1).",
+        "with KV cache (fp32; variants: 4-bit on MatMulNBits, and 4-bit on aeronav's own MatMulQ4_1, which the "
+        "manifest selects).",
         bundle_dir=out,
     )
     mf.add_graph(m, "vision", out / "vision.onnx", *VISION_IO,
@@ -411,6 +412,11 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
         mf.add_graph(m, "decoder", out / "decoder_q4.onnx", dec_in, dec_out, variant="q4")
     if "decoder_q4_aeronav" in reports:
         mf.add_graph(m, "decoder", out / "decoder_q4_aeronav.onnx", dec_in, dec_out, variant="q4_aeronav")
+        # The navigator's questions: the GGUF's own 4-bit blocks give the fp32 graph's greedy tokens
+        # (tests/tests/generate_default.rs) at a third of its weights and 1.6x its decode speed
+        # (bench/README.md, "Session 15"). The fp32 graph stays `graphs.decoder`, the one plain
+        # onnxruntime runs; a caller picks it with the variant name `base`.
+        mf.select_variant(m, "decoder", "q4_aeronav")
     for role in NAVIGATOR_ROLES:
         mf.add_graph(m, role, out / f"{role}.onnx", *_graph_io(out / f"{role}.onnx"))
     mf.add_graph(m, "projector", out / "projector_dinov2.onnx", *_graph_io(out / "projector_dinov2.onnx"),

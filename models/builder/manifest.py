@@ -29,6 +29,8 @@ SCHEMA_VERSION = 1
 DTYPES = ("float32", "float16", "float64", "int64", "int32", "int8", "uint8", "bool")
 OPTIMIZATION_LEVELS = ("disable", "basic", "extended", "all")
 RESIZE_FILTERS = ("nearest", "bilinear")
+# The variant name with which a caller picks a role's own graph over `select` (manifest.rs, BASE_VARIANT).
+BASE_VARIANT = "base"
 _BUNDLE_KEY = "__bundle_dir"  # private: dropped when written
 
 
@@ -177,6 +179,9 @@ def add_graph(manifest: dict, role: str, path: Path, inputs: list[dict], outputs
             raise ManifestError(f"role {role!r} already has a graph")
         manifest["graphs"][role] = spec
     else:
+        if variant == BASE_VARIANT:
+            raise ManifestError(f"role {role!r}: a variant may not be called {BASE_VARIANT!r}, "
+                                "the name that picks the role's own graph")
         slot = manifest["variants"].setdefault(role, {})
         if variant in slot:
             raise ManifestError(f"role {role!r} already has a variant {variant!r}")

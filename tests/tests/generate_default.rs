@@ -3,6 +3,7 @@
 
 use aeronav_core::bundle::{Bundle, LoadOptions};
 use aeronav_core::generate::{ChatMessage, GenerateParams, Generator, Sampling, StopReason};
+use aeronav_core::manifest::BASE_VARIANT;
 use aeronav_core::paths::cache_dir;
 use aeronav_tests::{default_bundle, run_python};
 
@@ -17,12 +18,13 @@ fn gguf() -> String {
     p.display().to_string()
 }
 
-/// The default bundle's decoder (the manifest's fp32 graph).
+/// The default bundle's fp32 decoder (`graphs.decoder`, which the name `base` picks over the
+/// manifest's choice of the 4-bit `q4_aeronav`).
 fn default_generator() -> Generator {
-    generator_of(None)
+    generator_of(Some(BASE_VARIANT))
 }
 
-/// The default bundle's decoder, or its variant of that name.
+/// The default bundle's decoder of the manifest's choice, or its variant of that name.
 fn generator_of(variant: Option<&str>) -> Generator {
     let mut options = LoadOptions {
         roles: Some(["decoder".to_string()].into()),

@@ -5,7 +5,10 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 
 use aeronav_core::image::ImageView;
-use aeronav_core::navigator::{Action, Navigator, Observation, PipelineKind, Pose};
+use aeronav_core::manifest::BASE_VARIANT;
+use aeronav_core::navigator::{
+    Action, Navigator, NavigatorOptions, Observation, PipelineKind, Pose,
+};
 use aeronav_tests::{default_bundle, open_navigator as open, tiny_bundle, tiny_copy, view_at};
 use serde_json::json;
 
@@ -243,6 +246,50 @@ fn default_bundle_asks_then_decides_again_at_the_same_step_without_asking_twice(
     assert_eq!(ep.dialogue().turns.len(), 1);
     assert_eq!(ep.dialogue().turns[0].question, *question);
     assert!(ep.dialogue().avdn_text().contains("[QUE]"));
+}
+
+/// The first question the navigator asks in the default bundle with this decoder variant (`None`:
+/// the manifest's choice), and the variant it loaded.
+fn first_question(decoder: Option<&str>) -> (String, Option<String>) {
+    let mut options = NavigatorOptions {
+        pipeline: Some(PipelineKind::AerialVla),
+        plugin_overrides: BTreeMap::from([(
+            "decision".into(),
+            json!({"ask_threshold": 0.0, "stop_threshold": 1.0, "question_budget": 1}),
+        )]),
+        ..NavigatorOptions::default()
+    };
+    if let Some(v) = decoder {
+        options.load.variants.insert("decoder".into(), v.into());
+    }
+    let nav = Arc::new(Navigator::open(default_bundle(), options).unwrap());
+    let variant = nav.bundle().graph("decoder").unwrap().variant.clone();
+    let pose = Pose::new(500.0, 500.0, 50.0, 0.0);
+    let mut ep = nav
+        .begin("Fly to the red-roofed warehouse past the pond.", pose)
+        .unwrap();
+    let pixels = view_at(&pose, 224);
+    let obs = Observation {
+        view: ImageView::packed(224, 224, &pixels).unwrap(),
+        pose,
+        landmark_map: None,
+    };
+    match ep.step(&obs).unwrap().action {
+        Action::Ask { question } => (question, variant),
+        other => panic!("expected ASK, got {other:?}"),
+    }
+}
+
+/// The default bundle asks its questions with the 4-bit decoder on aeronav's own operator, which
+/// computes the fp32 graph's weights (the GGUF's, dequantised) from their 4-bit blocks: the
+/// question is the one the fp32 graph (`base`) writes.
+#[test]
+fn the_default_bundle_asks_with_its_4_bit_decoder_the_question_its_fp32_graph_asks() {
+    let (four_bit, chosen) = first_question(None);
+    assert_eq!(chosen.as_deref(), Some("q4_aeronav"));
+    let (fp32, base) = first_question(Some(BASE_VARIANT));
+    assert_eq!(base, None, "`base` loads graphs.decoder");
+    assert_eq!(four_bit, fp32);
 }
 
 /// The tiny bundle with `pipelines.aerialvla.map_images_per_call` set to `value`.

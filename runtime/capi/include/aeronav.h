@@ -198,7 +198,8 @@ typedef struct aeronav_params {
     const char *plugin_dir;
     /**
      * Graph variants instead of the manifest's choice, as "role=variant" pairs separated by
-     * commas (e.g. "decoder=q4,vision=dinov2_vits14"); NULL or "" keeps the manifest's. Copied.
+     * commas (e.g. "decoder=q4,vision=dinov2_vits14"; "decoder=base" is the role's own graph in
+     * the manifest's graphs); NULL or "" keeps the manifest's. Copied.
      */
     const char *variants;
     /**

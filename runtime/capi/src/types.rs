@@ -59,7 +59,8 @@ pub struct aeronav_params {
     /// executable's directory and AERONAV_PLUGIN_PATH; NULL or "" adds none. Copied.
     pub plugin_dir: *const c_char,
     /// Graph variants instead of the manifest's choice, as "role=variant" pairs separated by
-    /// commas (e.g. "decoder=q4,vision=dinov2_vits14"); NULL or "" keeps the manifest's. Copied.
+    /// commas (e.g. "decoder=q4,vision=dinov2_vits14"; "decoder=base" is the role's own graph in
+    /// the manifest's graphs); NULL or "" keeps the manifest's. Copied.
     pub variants: *const c_char,
     /// ONNX Runtime intra-op threads for every graph; 0 keeps the bundle's setting. Negative is
     /// AERONAV_ERR_INVALID_ARGUMENT.

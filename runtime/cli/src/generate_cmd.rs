@@ -31,7 +31,8 @@ pub struct GenerateArgs {
     top_p: f32,
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// Use the decoder variant of this name (e.g. q4) instead of the manifest's choice.
+    /// Use the decoder variant of this name (e.g. q4, or base for the bundle's graphs.decoder)
+    /// instead of the manifest's choice.
     #[arg(long)]
     decoder_variant: Option<String>,
     /// Print timings and token counts on stderr.

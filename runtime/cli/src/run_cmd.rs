@@ -31,6 +31,10 @@ pub struct NavigatorArgs {
     /// Use this vision variant (e.g. dinov2_vits14) instead of the manifest's choice.
     #[arg(long)]
     vision_variant: Option<String>,
+    /// Ask the questions with this decoder variant instead of the manifest's choice (e.g. base,
+    /// the bundle's graphs.decoder: fp32 in the default bundle).
+    #[arg(long)]
+    decoder_variant: Option<String>,
     /// Replace one field of a plugin's manifest configuration: KIND.FIELD=JSON, repeatable (e.g.
     /// history_cropper.radii=[1], decision.question_budget=15,
     /// action_grouping.history_mode='"sliding"').
@@ -114,9 +118,10 @@ impl NavigatorArgs {
             }
             if !self.plugin_config.is_empty()
                 || self.vision_variant.is_some()
+                || self.decoder_variant.is_some()
                 || self.questions != "decoder"
             {
-                return Err(format!("--baseline {b}: runs no navigator, so --plugin-config, --vision-variant and --questions do not apply").into());
+                return Err(format!("--baseline {b}: runs no navigator, so --plugin-config, --vision-variant, --decoder-variant and --questions do not apply").into());
             }
         }
         Ok(())
@@ -140,6 +145,9 @@ impl NavigatorArgs {
         if let Some(v) = &self.vision_variant {
             s.insert("vision_variant".into(), v.clone());
         }
+        if let Some(v) = &self.decoder_variant {
+            s.insert("decoder_variant".into(), v.clone());
+        }
         for (i, c) in self.plugin_config.iter().enumerate() {
             s.insert(format!("plugin_config.{i}"), c.clone());
         }
@@ -157,6 +165,9 @@ impl NavigatorArgs {
         };
         if let Some(v) = &self.vision_variant {
             load.variants.insert("vision".into(), v.clone());
+        }
+        if let Some(v) = &self.decoder_variant {
+            load.variants.insert("decoder".into(), v.clone());
         }
         let plugin_overrides = plugin_overrides(&self.plugin_config)?;
         let options = NavigatorOptions {

@@ -412,6 +412,23 @@ fn navigator_switches_reach_the_report_and_bad_ones_name_the_argument() {
     }
     let o = aeronav(&[
         "eval",
+        "--bundle",
+        tiny.to_str().unwrap(),
+        "--split",
+        "val-unseen",
+        "--episodes",
+        "1",
+        "--decoder-variant",
+        "q5",
+    ]);
+    let (_, stderr) = text(&o);
+    assert!(!o.status.success());
+    assert!(
+        stderr.contains("role decoder: variant `q5` selected"),
+        "{stderr}"
+    );
+    let o = aeronav(&[
+        "eval",
         "--baseline",
         "random",
         "--questions",

@@ -19,7 +19,7 @@ use tokenizers::Tokenizer;
 use crate::contract::{self, GraphTensor};
 use crate::error::{Error, Result};
 use crate::graph_cache::{self, CacheSlot, GraphCache, SourceStamp};
-use crate::manifest::{DType, GraphSpec, Manifest, OptimizationLevel};
+use crate::manifest::{DType, GraphSpec, Manifest, OptimizationLevel, BASE_VARIANT};
 use crate::ort_env;
 
 /// Threads ONNX Runtime uses inside one operator unless the manifest or caller says otherwise: the
@@ -173,20 +173,27 @@ impl Bundle {
         let mut choices = Vec::new();
         let m = &self.manifest;
         for (role, variant) in m.select.iter().chain(overrides.iter()) {
-            if !m
-                .variants
-                .get(role)
-                .is_some_and(|v| v.contains_key(variant))
-            {
+            let exists = if variant == BASE_VARIANT {
+                m.graphs.contains_key(role)
+            } else {
+                m.variants
+                    .get(role)
+                    .is_some_and(|v| v.contains_key(variant))
+            };
+            if !exists {
                 problems.push(self.problem(
                     Some(role),
                     None,
                     format!(
-                        "variant `{variant}` selected, but the manifest's `variants.{role}` has [{}]",
-                        m.variants
-                            .get(role)
-                            .map(|v| v.keys().cloned().collect::<Vec<_>>().join(", "))
-                            .unwrap_or_default()
+                        "variant `{variant}` selected, but the manifest offers [{}] \
+                         (`{BASE_VARIANT}` is `graphs.{role}`, the others `variants.{role}`)",
+                        m.graphs
+                            .contains_key(role)
+                            .then(|| BASE_VARIANT.to_string())
+                            .into_iter()
+                            .chain(m.variants.get(role).into_iter().flat_map(|v| v.keys().cloned()))
+                            .collect::<Vec<_>>()
+                            .join(", ")
                     ),
                 ));
             }
@@ -706,13 +713,15 @@ impl Bundle {
     }
 
     /// Opens one graph (a role's, or one of its variants) on its own, after checking its files and
-    /// contract; for tools and tests that look at a single graph.
+    /// contract; for tools and tests that look at a single graph. `None` (or `Some(BASE_VARIANT)`)
+    /// is the role's graph in `graphs`, whatever the manifest's `select` says.
     pub fn open_graph(
         &self,
         role: &str,
         variant: Option<&str>,
         options: &LoadOptions,
     ) -> Result<LoadedGraph> {
+        let variant = variant.filter(|v| *v != BASE_VARIANT);
         let spec = match variant {
             None => self.manifest.graphs.get(role),
             Some(v) => self.manifest.variants.get(role).and_then(|vs| vs.get(v)),

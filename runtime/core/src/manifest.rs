@@ -13,6 +13,10 @@ use crate::error::{Error, Result};
 /// The manifest schema this runtime reads.
 pub const SCHEMA_VERSION: u32 = 1;
 
+/// The variant name that picks a role's own graph (`graphs.<role>`), for a caller who wants it
+/// where the manifest's `select` chooses a variant. No manifest may give a variant this name.
+pub const BASE_VARIANT: &str = "base";
+
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Manifest {
@@ -200,6 +204,19 @@ impl Manifest {
                 ),
             });
         }
+        if let Some(role) = manifest
+            .variants
+            .iter()
+            .find_map(|(role, v)| v.contains_key(BASE_VARIANT).then_some(role))
+        {
+            return Err(Error::Manifest {
+                bundle: bundle.to_path_buf(),
+                message: format!(
+                    "field `variants.{role}.{BASE_VARIANT}`: expected another variant name, found \
+                     `{BASE_VARIANT}`, which names the role's own graph in `graphs`"
+                ),
+            });
+        }
         Ok(manifest)
     }
 
@@ -230,6 +247,7 @@ impl Manifest {
                     .find(|name| variants.is_some_and(|v| v.contains_key(*name)))
             });
         match chosen {
+            Some(variant) if variant == BASE_VARIANT => self.graphs.get(role).map(|g| (None, g)),
             Some(variant) => self
                 .variants
                 .get(role)
@@ -282,6 +300,35 @@ mod tests {
             m.graph_for("projector", &explicit).unwrap().1.file,
             "p_dino.onnx"
         );
+    }
+
+    #[test]
+    fn the_base_name_picks_the_role_s_own_graph_over_the_manifest_s_select() {
+        let mut m = manifest();
+        m.select.insert("decoder".into(), "q4".into());
+        let none = BTreeMap::new();
+        assert_eq!(m.graph_for("decoder", &none).unwrap().1.file, "d_q4.onnx");
+        let base = BTreeMap::from([("decoder".to_string(), BASE_VARIANT.to_string())]);
+        let (variant, spec) = m.graph_for("decoder", &base).unwrap();
+        assert_eq!((variant, spec.file.as_str()), (None, "d.onnx"));
+        // Asking for one role's base graph chooses nothing for the other roles.
+        assert_eq!(m.graph_for("vision", &base).unwrap().1.file, "v.onnx");
+    }
+
+    #[test]
+    fn a_variant_may_not_be_called_by_the_base_name() {
+        let graph = serde_json::json!({"file": "d.onnx", "sha256": "0".repeat(64), "inputs": [], "outputs": []});
+        let text = serde_json::json!({
+            "schema_version": 1,
+            "name": "m",
+            "graphs": {"decoder": graph},
+            "variants": {"decoder": {BASE_VARIANT: graph}}
+        })
+        .to_string();
+        let e = Manifest::parse(Path::new("b"), &text)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("field `variants.decoder.base`"), "{e}");
     }
 
     #[test]
