@@ -198,6 +198,33 @@ fn the_graph_cache_is_in_the_cache_directory_unless_the_environment_turns_it_off
 }
 
 #[test]
+fn the_profile_variable_makes_every_session_write_its_nodes_times() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut c = citynav_run(&bundle("tiny"), &dir.path().join("out"));
+    c.env(
+        aeronav_core::bundle::ORT_PROFILE_ENV,
+        dir.path().join("profile"),
+    );
+    succeeds(c);
+    let profiles: Vec<serde_json::Value> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.extension().is_some_and(|e| e == "json"))
+        .map(|p| serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap())
+        .collect();
+    // The citynav pipeline's vision, text encoder and policy graphs, at least, ran.
+    assert!(profiles.len() >= 3, "{} profiles", profiles.len());
+    let node_events = profiles
+        .iter()
+        .filter(|p| {
+            p.as_array()
+                .is_some_and(|events| events.iter().any(|e| e["cat"] == "Node"))
+        })
+        .count();
+    assert!(node_events >= 3, "{node_events} profiles with node times");
+}
+
+#[test]
 fn onnx_runtime_telemetry_does_not_start_unless_the_environment_asks_for_it() {
     // ONNX Runtime keeps its telemetry's device id and event store under ~/.cache/Microsoft.
     let run = |opt_out: Option<&str>| -> bool {

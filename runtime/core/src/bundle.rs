@@ -807,6 +807,11 @@ impl LoadedBundle {
 /// Opens one ONNX Runtime session with aeronav's session options; with `save_optimized`, ONNX
 /// Runtime also writes the graph as it optimised it there, its initializers of at least
 /// [`graph_cache::EXTERNAL_MIN_BYTES`] in the data file the scratch names.
+/// When set, every session aeronav opens writes ONNX Runtime's profile of its runs (each node's
+/// time) to `<value>-<graph>-<pid>-<n>_<date>_<time>.json` as the session closes: for finding
+/// where a graph spends its time, at some cost to every run.
+pub const ORT_PROFILE_ENV: &str = "AERONAV_ORT_PROFILE";
+
 pub(crate) fn open_session(
     rt: &ort_env::Runtime,
     path: &Path,
@@ -836,6 +841,21 @@ pub(crate) fn open_session(
     if intra_threads != ort_env::SHARED_POOL_THREADS {
         builder = builder
             .with_independent_thread_pool()
+            .map_err(|e| Error::ort(ctx(), e))?;
+    }
+    if let Some(prefix) = std::env::var_os(ORT_PROFILE_ENV).filter(|p| !p.is_empty()) {
+        // ONNX Runtime names the file by the millisecond the session opened, which sessions opened
+        // together share, so the prefix also names the graph, the process and the session.
+        static SESSIONS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let mut prefix = prefix;
+        prefix.push(format!(
+            "-{}-{}-{}",
+            path.file_stem().unwrap_or_default().to_string_lossy(),
+            std::process::id(),
+            SESSIONS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+        ));
+        builder = builder
+            .with_profiling(prefix)
             .map_err(|e| Error::ort(ctx(), e))?;
     }
     if let Some(out) = save_optimized {
