@@ -190,27 +190,41 @@ fn citynav_needs_its_landmark_map_and_executes_grouped_primitives_one_per_step()
     );
 }
 
-#[test]
-fn default_bundle_asks_then_decides_again_at_the_same_step_without_asking_twice() {
-    // ask_threshold 0 makes the ask head fire whenever asking is allowed.
-    let nav = open(
-        &default_bundle(),
-        PipelineKind::AerialVla,
-        BTreeMap::from([(
+/// The default bundle's AerialVLA navigator, asking whenever it may (ask threshold 0) and at most
+/// once, with this decoder variant (`None`: the manifest's choice).
+fn asking_navigator(decoder: Option<&str>) -> Arc<Navigator> {
+    let mut options = NavigatorOptions {
+        pipeline: Some(PipelineKind::AerialVla),
+        plugin_overrides: BTreeMap::from([(
             "decision".into(),
             json!({"ask_threshold": 0.0, "stop_threshold": 1.0, "question_budget": 1}),
         )]),
-    );
+        ..NavigatorOptions::default()
+    };
+    if let Some(v) = decoder {
+        options.load.variants.insert("decoder".into(), v.into());
+    }
+    Arc::new(Navigator::open(default_bundle(), options).unwrap())
+}
+
+/// The built-in world's 224-pixel view at `pose`, and the observation that shows it.
+fn observation(pose: Pose, pixels: &[u8]) -> Observation<'_> {
+    Observation {
+        view: ImageView::packed(224, 224, pixels).unwrap(),
+        pose,
+        landmark_map: None,
+    }
+}
+
+#[test]
+fn default_bundle_asks_then_decides_again_at_the_same_step_without_asking_twice() {
+    let nav = asking_navigator(None);
     let pose = Pose::new(500.0, 500.0, 50.0, 0.0);
     let mut ep = nav
         .begin("Fly to the blue-roofed warehouse north of the pond.", pose)
         .unwrap();
     let pixels = view_at(&pose, 224);
-    let obs = Observation {
-        view: ImageView::packed(224, 224, &pixels).unwrap(),
-        pose,
-        landmark_map: None,
-    };
+    let obs = observation(pose, &pixels);
     let first = ep.step(&obs).unwrap();
     let Action::Ask { question } = &first.action else {
         panic!("expected ASK, got {:?}", first.action)
@@ -251,30 +265,14 @@ fn default_bundle_asks_then_decides_again_at_the_same_step_without_asking_twice(
 /// The first question the navigator asks in the default bundle with this decoder variant (`None`:
 /// the manifest's choice), and the variant it loaded.
 fn first_question(decoder: Option<&str>) -> (String, Option<String>) {
-    let mut options = NavigatorOptions {
-        pipeline: Some(PipelineKind::AerialVla),
-        plugin_overrides: BTreeMap::from([(
-            "decision".into(),
-            json!({"ask_threshold": 0.0, "stop_threshold": 1.0, "question_budget": 1}),
-        )]),
-        ..NavigatorOptions::default()
-    };
-    if let Some(v) = decoder {
-        options.load.variants.insert("decoder".into(), v.into());
-    }
-    let nav = Arc::new(Navigator::open(default_bundle(), options).unwrap());
+    let nav = asking_navigator(decoder);
     let variant = nav.bundle().graph("decoder").unwrap().variant.clone();
     let pose = Pose::new(500.0, 500.0, 50.0, 0.0);
     let mut ep = nav
         .begin("Fly to the red-roofed warehouse past the pond.", pose)
         .unwrap();
     let pixels = view_at(&pose, 224);
-    let obs = Observation {
-        view: ImageView::packed(224, 224, &pixels).unwrap(),
-        pose,
-        landmark_map: None,
-    };
-    match ep.step(&obs).unwrap().action {
+    match ep.step(&observation(pose, &pixels)).unwrap().action {
         Action::Ask { question } => (question, variant),
         other => panic!("expected ASK, got {other:?}"),
     }

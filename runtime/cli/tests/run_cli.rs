@@ -408,16 +408,38 @@ fn navigator_switches_reach_the_report_and_bad_ones_name_the_argument() {
         "history_cropper.radii=[1]"
     );
 
-    for (arg, expected) in [
-        ("history_cropper.radii=[1", "expected a JSON value"),
-        ("nosuch.radii=[1]", "expected a plugin kind"),
-        ("history_cropper=[1]", "expected KIND.FIELD"),
+    for (switch, arg, expected) in [
         (
+            "--plugin-config",
+            "history_cropper.radii=[1",
+            "expected a JSON value",
+        ),
+        (
+            "--plugin-config",
+            "nosuch.radii=[1]",
+            "expected a plugin kind",
+        ),
+        (
+            "--plugin-config",
+            "history_cropper=[1]",
+            "expected KIND.FIELD",
+        ),
+        (
+            "--plugin-config",
             "action_grouping.history_mode=\"sliding\"",
             "has no action_grouping plugin",
         ),
         // The plugin validates the merged configuration when the navigator opens.
-        ("history_cropper.radii=\"wide\"", "history_cropper"),
+        (
+            "--plugin-config",
+            "history_cropper.radii=\"wide\"",
+            "history_cropper",
+        ),
+        (
+            "--decoder-variant",
+            "q5",
+            "role decoder: variant `q5` selected",
+        ),
     ] {
         let o = aeronav(&[
             "eval",
@@ -427,33 +449,16 @@ fn navigator_switches_reach_the_report_and_bad_ones_name_the_argument() {
             "val-unseen",
             "--episodes",
             "1",
-            "--plugin-config",
+            switch,
             arg,
         ]);
         let (_, stderr) = text(&o);
-        assert!(!o.status.success(), "{arg}");
+        assert!(!o.status.success(), "{switch} {arg}");
         assert!(
             stderr.contains(expected),
-            "{arg}: expected {expected:?} in {stderr}"
+            "{switch} {arg}: expected {expected:?} in {stderr}"
         );
     }
-    let o = aeronav(&[
-        "eval",
-        "--bundle",
-        tiny.to_str().unwrap(),
-        "--split",
-        "val-unseen",
-        "--episodes",
-        "1",
-        "--decoder-variant",
-        "q5",
-    ]);
-    let (_, stderr) = text(&o);
-    assert!(!o.status.success());
-    assert!(
-        stderr.contains("role decoder: variant `q5` selected"),
-        "{stderr}"
-    );
     let o = aeronav(&[
         "eval",
         "--baseline",
