@@ -48,6 +48,7 @@ def main() -> int:
                         help="comma-separated decoder variants; 'manifest' is the manifest's choice")
     args = parser.parse_args()
     variants = [None if v == "manifest" else v for v in args.variants.split(",")]
+    selected = json.loads((args.bundle / "manifest.json").read_text()).get("select", {}).get("decoder", "base")
     results = {v: [] for v in variants}
     with tempfile.TemporaryDirectory() as tmp:
         for i in range(args.runs):
@@ -58,7 +59,7 @@ def main() -> int:
     print("|---|---:|---:|---:|---:|---:|")
     for v, runs in results.items():
         med = lambda key: statistics.median(r[key] for r in runs)  # noqa: E731
-        print(f"| {v or 'manifest choice'} | {med('wall_s'):.2f} | {med('peak_rss_mib'):.0f} | "
+        print(f"| {v or f'the manifest choice ({selected})'} | {med('wall_s'):.2f} | {med('peak_rss_mib'):.0f} | "
               f"{med('decoder_ms'):.0f} | {len(runs[0]['questions'])} | {runs[0]['spl']:.3f} |")
     asked = {tuple(r["questions"]) for runs in results.values() for r in runs}
     print("the same questions in every run:", "yes" if len(asked) == 1 else f"no: {sorted(asked)}")
