@@ -20,7 +20,7 @@ fn gguf() -> String {
 
 /// The default bundle's fp32 decoder (`graphs.decoder`, which the name `base` picks over the
 /// manifest's choice of the 4-bit `q4_aeronav`).
-fn default_generator() -> Generator {
+fn fp32_generator() -> Generator {
     generator_of(Some(BASE_VARIANT))
 }
 
@@ -42,7 +42,7 @@ fn generator_of(variant: Option<&str>) -> Generator {
 
 #[test]
 fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
-    greedy_matches_the_numpy_reference(&default_generator());
+    greedy_matches_the_numpy_reference(&fp32_generator());
 }
 
 /// The 4-bit graph on aeronav's own Q4_1 operator (`aeronav_core::q4_kernel`, run by ONNX
@@ -118,7 +118,7 @@ fn greedy_matches_the_numpy_reference(generator: &Generator) {
 
 #[test]
 fn seeded_sampling_is_reproducible_and_respects_the_budget() {
-    let generator = default_generator();
+    let generator = fp32_generator();
     let params = |seed| GenerateParams {
         max_tokens: 6,
         sampling: Sampling::TopKTopP {
@@ -141,7 +141,7 @@ fn seeded_sampling_is_reproducible_and_respects_the_budget() {
 /// generates what a full prefill of it generates.
 #[test]
 fn a_follow_up_prompt_reuses_the_shared_prefix_and_generates_the_same_tokens() {
-    follow_up_reuses_the_prefix(&default_generator());
+    follow_up_reuses_the_prefix(&fp32_generator());
 }
 
 fn follow_up_reuses_the_prefix(generator: &Generator) {

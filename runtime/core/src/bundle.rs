@@ -804,14 +804,14 @@ impl LoadedBundle {
     }
 }
 
-/// Opens one ONNX Runtime session with aeronav's session options; with `save_optimized`, ONNX
-/// Runtime also writes the graph as it optimised it there, its initializers of at least
-/// [`graph_cache::EXTERNAL_MIN_BYTES`] in the data file the scratch names.
 /// When set, every session aeronav opens writes ONNX Runtime's profile of its runs (each node's
 /// time) to `<value>-<graph>-<pid>-<n>_<date>_<time>.json` as the session closes: for finding
 /// where a graph spends its time, at some cost to every run.
 pub const ORT_PROFILE_ENV: &str = "AERONAV_ORT_PROFILE";
 
+/// Opens one ONNX Runtime session with aeronav's session options; with `save_optimized`, ONNX
+/// Runtime also writes the graph as it optimised it there, its initializers of at least
+/// [`graph_cache::EXTERNAL_MIN_BYTES`] in the data file the scratch names.
 pub(crate) fn open_session(
     rt: &ort_env::Runtime,
     path: &Path,
