@@ -12,9 +12,10 @@
 //! block's `d` and `m`. Output: f32 `[..., N]`.
 //!
 //! One token's products (one input row) use fused multiply-adds in a fixed order, in AVX2 + FMA
-//! where the CPU has them and in portable code (`f32::mul_add`) elsewhere: both give the same
-//! bits. Several rows (a prompt) go through a dequantised f32 matrix product, whose order is the
-//! matrix library's.
+//! where the CPU has them and in portable code (`f32::mul_add`) on other architectures: both give
+//! the same bits. On x86 without AVX2 and FMA, where `mul_add` is done in software, the portable
+//! order runs with separate multiplies and adds instead, which rounds differently. Several rows (a
+//! prompt) go through a dequantised f32 matrix product, whose order is the matrix library's.
 
 use ort::operator::{
     BoxedKernel, ComputeContext, KernelContext, Operator, OperatorDomain, OperatorInput,
@@ -279,17 +280,29 @@ impl SharedOut {
 /// The instruction set one token's products run with on this CPU.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kernel {
+    /// Portable code with fused multiply-adds (`f32::mul_add`): the same bits as `Avx2Fma`. On x86
+    /// only the tests run it, as the reference for those bits: there `mul_add` is a call into the
+    /// C library for every product.
+    #[cfg_attr(all(target_arch = "x86_64", not(test)), allow(dead_code))]
     Portable,
     #[cfg(target_arch = "x86_64")]
     Avx2Fma,
+    /// x86 without AVX2 and FMA: the portable form with separate multiplies and adds. There
+    /// `f32::mul_add` is a call into the C library for every product, which made the portable
+    /// form 40 – 60 times slower than `Avx2Fma` for one token even on a CPU with the instruction
+    /// (`tests::kernel_times`). Its bits differ from the fused forms' by float rounding.
+    #[cfg(target_arch = "x86_64")]
+    Unfused,
 }
 
 impl Kernel {
     fn detect() -> Kernel {
         #[cfg(target_arch = "x86_64")]
-        if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            return Kernel::Avx2Fma;
-        }
+        return match std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            true => Kernel::Avx2Fma,
+            false => Kernel::Unfused,
+        };
+        #[cfg(not(target_arch = "x86_64"))]
         Kernel::Portable
     }
 
@@ -312,7 +325,14 @@ impl Kernel {
             Kernel::Portable => {
                 for (c, n) in columns.enumerate() {
                     let (codes, sm) = w.row(n);
-                    part[c] = dot_codes(codes, sm, x, sums);
+                    part[c] = dot_codes::<true>(codes, sm, x, sums);
+                }
+            }
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Unfused => {
+                for (c, n) in columns.enumerate() {
+                    let (codes, sm) = w.row(n);
+                    part[c] = dot_codes::<false>(codes, sm, x, sums);
                 }
             }
             #[cfg(target_arch = "x86_64")]
@@ -356,7 +376,9 @@ impl Kernel {
             let (codes, sm) = w.row(n);
             let row = &mut tile[t * k..(t + 1) * k];
             match self {
-                Kernel::Portable => dequantise(codes, sm, row),
+                Kernel::Portable => dequantise::<true>(codes, sm, row),
+                #[cfg(target_arch = "x86_64")]
+                Kernel::Unfused => dequantise::<false>(codes, sm, row),
                 // SAFETY: `detect` saw AVX2 and FMA on this CPU.
                 #[cfg(target_arch = "x86_64")]
                 Kernel::Avx2Fma => unsafe { dequantise_avx2(codes, sm, row) },
@@ -371,10 +393,19 @@ impl Kernel {
     }
 }
 
-/// One output of one input row, from the codes: per block, `d · Σ q·x` in 16 lanes (fused
-/// multiply-adds), plus `m · Σ x`.
+/// `a · b + c`, rounded once when `FUSED`.
 #[inline(always)]
-fn dot_codes(codes: &[u8], sm: &[f32], x: &[f32], sums: &[f32]) -> f32 {
+fn multiply_add<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
+    match FUSED {
+        true => a.mul_add(b, c),
+        false => a * b + c,
+    }
+}
+
+/// One output of one input row, from the codes: per block, `d · Σ q·x` in 16 lanes, plus
+/// `m · Σ x`; the multiply-adds fused when `FUSED`.
+#[inline(always)]
+fn dot_codes<const FUSED: bool>(codes: &[u8], sm: &[f32], x: &[f32], sums: &[f32]) -> f32 {
     let mut acc = [0.0f32; LANES];
     let mut offset = 0.0f32;
     for ((block, xb), (dm, s)) in codes
@@ -385,10 +416,10 @@ fn dot_codes(codes: &[u8], sm: &[f32], x: &[f32], sums: &[f32]) -> f32 {
         for j in 0..LANES {
             let lo = (block[j] & 0x0f) as f32;
             let hi = (block[j] >> 4) as f32;
-            let t = hi.mul_add(xb[j + LANES], lo * xb[j]);
-            acc[j] = dm[0].mul_add(t, acc[j]);
+            let t = multiply_add::<FUSED>(hi, xb[j + LANES], lo * xb[j]);
+            acc[j] = multiply_add::<FUSED>(dm[0], t, acc[j]);
         }
-        offset = dm[1].mul_add(*s, offset);
+        offset = multiply_add::<FUSED>(dm[1], *s, offset);
     }
     lane_sum(&acc) + offset
 }
@@ -460,16 +491,16 @@ unsafe fn lane_sum_avx2(acc0: std::arch::x86_64::__m256, acc1: std::arch::x86_64
     _mm_cvtss_f32(_mm_add_ss(pairs, _mm_shuffle_ps(pairs, pairs, 1)))
 }
 
-/// `d · q + m` for each weight of a row.
-fn dequantise(codes: &[u8], sm: &[f32], out: &mut [f32]) {
+/// `d · q + m` for each weight of a row, the multiply-add fused when `FUSED`.
+fn dequantise<const FUSED: bool>(codes: &[u8], sm: &[f32], out: &mut [f32]) {
     for ((block, dm), o) in codes
         .chunks_exact(BLOCK_BYTES)
         .zip(sm.chunks_exact(2))
         .zip(out.chunks_exact_mut(BLOCK))
     {
         for j in 0..LANES {
-            o[j] = dm[0].mul_add((block[j] & 0x0f) as f32, dm[1]);
-            o[j + LANES] = dm[0].mul_add((block[j] >> 4) as f32, dm[1]);
+            o[j] = multiply_add::<FUSED>(dm[0], (block[j] & 0x0f) as f32, dm[1]);
+            o[j + LANES] = multiply_add::<FUSED>(dm[0], (block[j] >> 4) as f32, dm[1]);
         }
     }
 }
@@ -577,39 +608,61 @@ mod tests {
         y
     }
 
+    /// Every kernel this CPU runs.
+    fn kernels() -> Vec<Kernel> {
+        let mut all = vec![Kernel::Portable];
+        #[cfg(target_arch = "x86_64")]
+        {
+            all.push(Kernel::Unfused);
+            if Kernel::detect() == Kernel::Avx2Fma {
+                all.push(Kernel::Avx2Fma);
+            }
+        }
+        all
+    }
+
     #[test]
     fn products_match_the_q4_1_definition_for_one_and_several_rows() {
         let (k, n) = (96, 7);
-        for m in [1, 3] {
-            let (codes, sm, x) = layer(m, k, n);
-            let want = reference(&codes, &sm, &x, m, k, n);
-            let got = run(Kernel::detect(), &codes, &sm, &x, m, k, n);
-            for (g, w) in got.iter().zip(&want) {
-                assert!(
-                    (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
-                    "m = {m}: {g} against {w}"
-                );
+        for kernel in kernels() {
+            for m in [1, 3] {
+                let (codes, sm, x) = layer(m, k, n);
+                let want = reference(&codes, &sm, &x, m, k, n);
+                let got = run(kernel, &codes, &sm, &x, m, k, n);
+                for (g, w) in got.iter().zip(&want) {
+                    assert!(
+                        (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
+                        "{kernel:?}, m = {m}: {g} against {w}"
+                    );
+                }
             }
         }
     }
 
+    /// The fused kernels give the portable form's bits; `Unfused` rounds differently and is
+    /// held to the definition above.
     #[test]
-    fn every_instruction_set_gives_the_same_bits() {
+    fn every_fused_instruction_set_gives_the_same_bits() {
         let (m, k, n) = (2, 64, 5);
         let (codes, sm, x) = layer(m, k, n);
         let portable = run(Kernel::Portable, &codes, &sm, &x, m, k, n);
         let one_row = run(Kernel::Portable, &codes, &sm, &x[..k], 1, k, n);
-        let detected = Kernel::detect();
-        assert_eq!(
-            run(detected, &codes, &sm, &x, m, k, n),
-            portable,
-            "{detected:?}"
-        );
-        assert_eq!(
-            run(detected, &codes, &sm, &x[..k], 1, k, n),
-            one_row,
-            "{detected:?}"
-        );
+        #[cfg(target_arch = "x86_64")]
+        let fused = kernels().into_iter().filter(|k| *k != Kernel::Unfused);
+        #[cfg(not(target_arch = "x86_64"))]
+        let fused = kernels().into_iter();
+        for kernel in fused {
+            assert_eq!(
+                run(kernel, &codes, &sm, &x, m, k, n),
+                portable,
+                "{kernel:?}"
+            );
+            assert_eq!(
+                run(kernel, &codes, &sm, &x[..k], 1, k, n),
+                one_row,
+                "{kernel:?}"
+            );
+        }
     }
 
     #[test]
@@ -622,5 +675,54 @@ mod tests {
         assert!(e.contains("`scale_min`") && e.contains("[3, 2, 2]"), "{e}");
         let s = Shapes::check(&[2, 5, 64], &[3, 2, 16], &[3, 2, 2]).unwrap();
         assert_eq!((s.m, s.k, s.n), (10, 64, 3));
+    }
+
+    /// A measurement, run by hand: each kernel this CPU runs on the decoder's layer shapes (one
+    /// token through the gate and up projection and through the down projection, and a 160-token
+    /// prompt), median of 9 timed runs after one warm-up, printed in milliseconds:
+    /// `cargo test --release -p aeronav-core --lib q4_kernel::tests::kernel_times -- --ignored --nocapture`.
+    /// The kernels' outputs are held to each other meanwhile.
+    #[test]
+    #[ignore]
+    fn kernel_times() {
+        for (m, k, n) in [(1, 576, 3072), (1, 1536, 576), (160, 576, 768)] {
+            let (codes, sm, x) = layer(m, k, n);
+            let w = Weights {
+                codes: &codes,
+                scale_min: &sm,
+                blocks: k / BLOCK,
+            };
+            let sums = block_sums(&x);
+            let rows = Rows {
+                x: &x,
+                sums: &sums,
+                m,
+            };
+            let (mut y, mut tile) = (vec![0.0; m * n], Vec::new());
+            let mut first: Option<Vec<f32>> = None;
+            for kernel in kernels() {
+                let mut times: Vec<f64> = (0..10)
+                    .map(|_| {
+                        let t = std::time::Instant::now();
+                        kernel.columns(&w, &rows, 0..n, &mut y, &mut tile);
+                        t.elapsed().as_secs_f64() * 1e3
+                    })
+                    .skip(1)
+                    .collect();
+                times.sort_by(f64::total_cmp);
+                println!(
+                    "M {m}, K {k}, N {n}: {kernel:?} {:.3} ms",
+                    times[times.len() / 2]
+                );
+                match &first {
+                    None => first = Some(y.clone()),
+                    Some(want) => {
+                        for (g, w) in y.iter().zip(want) {
+                            assert!((g - w).abs() <= 1e-4 * (1.0 + w.abs()), "{kernel:?}");
+                        }
+                    }
+                }
+            }
+        }
     }
 }
