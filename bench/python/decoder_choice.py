@@ -22,14 +22,15 @@ def run_once(binary: Path, bundle: Path, variant: str | None, out: Path) -> dict
     cmd = [str(binary), "run", "--bundle", str(bundle), "--commander", "oracle", "--out", str(out)]
     if variant is not None:
         cmd += ["--decoder-variant", variant]
-    started = time.perf_counter()
-    child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
-    _, status, usage = os.wait4(child.pid, 0)
-    wall_s = time.perf_counter() - started
-    stderr = child.stderr.read().decode(errors="replace")
-    child.stderr.close()
-    if os.waitstatus_to_exitcode(status) != 0:
-        sys.exit(f"{' '.join(cmd)} failed:\n{stderr}")
+    # stderr goes to a file: a pipe nobody reads until the child ends could fill and stall it.
+    with tempfile.TemporaryFile() as err:
+        started = time.perf_counter()
+        child = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=err)
+        _, status, usage = os.wait4(child.pid, 0)
+        wall_s = time.perf_counter() - started
+        if os.waitstatus_to_exitcode(status) != 0:
+            err.seek(0)
+            sys.exit(f"{' '.join(cmd)} failed:\n{err.read().decode(errors='replace')}")
     episode = json.loads((out / "episode.json").read_text())
     decoder_ms = sum(ms for step in episode["steps"]
                      for stage, ms in step["decision"]["timings"]["stages"] if stage == "decoder")

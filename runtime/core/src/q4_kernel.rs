@@ -322,19 +322,9 @@ impl Kernel {
             return self.columns_dequantised(w, x, m, columns, part, tile);
         }
         match self {
-            Kernel::Portable => {
-                for (c, n) in columns.enumerate() {
-                    let (codes, sm) = w.row(n);
-                    part[c] = dot_codes::<true>(codes, sm, x, sums);
-                }
-            }
+            Kernel::Portable => portable_columns::<true>(w, x, sums, columns, part),
             #[cfg(target_arch = "x86_64")]
-            Kernel::Unfused => {
-                for (c, n) in columns.enumerate() {
-                    let (codes, sm) = w.row(n);
-                    part[c] = dot_codes::<false>(codes, sm, x, sums);
-                }
-            }
+            Kernel::Unfused => portable_columns::<false>(w, x, sums, columns, part),
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2Fma => {
                 // Two weight rows at a time share the loads of x.
@@ -399,6 +389,20 @@ fn multiply_add<const FUSED: bool>(a: f32, b: f32, c: f32) -> f32 {
     match FUSED {
         true => a.mul_add(b, c),
         false => a * b + c,
+    }
+}
+
+/// `part[c] = y[columns.start + c]` of one input row, one weight row at a time.
+fn portable_columns<const FUSED: bool>(
+    w: &Weights,
+    x: &[f32],
+    sums: &[f32],
+    columns: std::ops::Range<usize>,
+    part: &mut [f32],
+) {
+    for (c, n) in columns.enumerate() {
+        let (codes, sm) = w.row(n);
+        part[c] = dot_codes::<FUSED>(codes, sm, x, sums);
     }
 }
 
