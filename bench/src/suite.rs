@@ -32,7 +32,8 @@ use crate::stats::{median, ratio, StepSummary, StepTiming};
 /// History lengths the report lists.
 pub const HISTORY_POINTS: [usize; 4] = [1, 10, 50, 100];
 /// The bundle's 4-bit decoder variants the benchmark measures when they are there: `q4` on ONNX
-/// Runtime's `MatMulNBits`, `q4_aeronav` on aeronav's Q4_1 operator (`aeronav_core::q4_kernel`).
+/// Runtime's `MatMulNBits`, `q4_aeronav` on aeronav's Q4_1 and Q8_0 operators
+/// (`aeronav_core::gguf_kernels`).
 pub const FOUR_BIT_DECODERS: [&str; 2] = ["q4", "q4_aeronav"];
 
 pub struct SuiteOptions {

@@ -288,9 +288,11 @@ def build_decoder_q4(b: Builder) -> dict:
 
 
 def build_decoder_q4_aeronav(b: Builder) -> dict:
-    """The 4-bit decoder on aeronav's own Q4_1 operator. Plain onnxruntime cannot run it, so the
-    build checks what it can without the kernel: every layer's packed codes, scales and minimums
-    give back the GGUF's dequantised weights exactly. The France check runs in aeronav's tests
+    """The 4-bit decoder on aeronav's own operators for the GGUF's blocks: Q4_1 for the layers,
+    Q8_0 for the tied token embedding (the input rows and the output layer). Plain onnxruntime
+    cannot run it, so the build checks what it can without the kernels: every layer's packed codes,
+    scales and minimums, and the embedding's codes and scales, give back the GGUF's dequantised
+    weights exactly. The France check runs in aeronav's tests
     (tests/tests/generate_default.rs)."""
     import gguf
 
@@ -300,7 +302,7 @@ def build_decoder_q4_aeronav(b: Builder) -> dict:
     model, _ = smollm.build_decoder(reader, quantised=True, attention=b.decoder_attention, q4_kernel="aeronav")
     layers = smollm.check_aeronav_q4_weights(model, reader)
     smollm.save_with_external_data(model, b.out / "decoder_q4_aeronav.onnx", "decoder_q4_aeronav.onnx.data")
-    return {"q4_1_layers_checked": layers}
+    return {"q4_1_and_q8_0_layers_checked": layers}
 
 
 # The navigator's trainable graphs. Until trained weights are committed in models/trained/ (copied in
@@ -396,8 +398,8 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
         "default",
         "Pretrained backbones from pinned PyPI packages: EfficientNet-Lite0 ImageNet vision tokens "
         "(variant: DINOv2 ViT-S/14), all-MiniLM-L6-v2 int8 text encoder, SmolLM2-135M-Instruct decoder "
-        "with KV cache (fp32; variants: 4-bit on MatMulNBits, and 4-bit on aeronav's own MatMulQ4_1, which the "
-        "manifest selects).",
+        "with KV cache (fp32; variants: 4-bit on MatMulNBits, and the GGUF's 4-bit layers and 8-bit embedding on "
+        "aeronav's own MatMulQ4_1 and MatMulQ8_0, which the manifest selects).",
         bundle_dir=out,
     )
     mf.add_graph(m, "vision", out / "vision.onnx", *VISION_IO,

@@ -136,6 +136,14 @@ def q4_1_blocks(tensor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return codes, d, m
 
 
+def q8_0_blocks(tensor) -> tuple[np.ndarray, np.ndarray]:
+    """Raw Q8_0 blocks of a GGUF tensor: codes [rows, blocks, 32] int8 and scale d [rows, blocks] float32."""
+    raw = np.asarray(tensor.data, dtype=np.uint8)
+    blocks = raw.reshape(raw.shape[0], -1, 34)  # f16 d, 32 signed bytes
+    d = blocks[..., 0:2].copy().view(np.float16)[..., 0].astype(np.float32)
+    return np.ascontiguousarray(blocks[..., 2:34]).view(np.int8), d
+
+
 def checked_blocks(name: str, weight: np.ndarray, raw: tuple) -> tuple:
     """N, K and the Q4_1 blocks (codes, d, m) of a linear layer, which must cover its weight."""
     n, k = weight.shape
@@ -222,9 +230,41 @@ class Q4Linear:
         return y
 
 
+class AeronavQ80Embedding:
+    """The tied token embedding in the GGUF's own Q8_0 blocks, as the decoder's input and output
+    layer, with aeronav's operator ``ai.aeronav.MatMulQ8_0`` (runtime/core/src/gguf_kernels.rs)
+    for the output: codes int8 [vocab, width/32, 32] and scales float32 [vocab, width/32]. Each
+    weight is d * q, exact in float32 (an f16 times a byte), so the input rows equal the float32
+    table's and the output layer reads 30 MB per token instead of 113."""
+
+    DOMAIN = "ai.aeronav"
+    OPERATOR = "MatMulQ8_0"
+
+    def __init__(self, g: GraphBuilder, codes: np.ndarray, d: np.ndarray, width: int):
+        if codes.shape[1:] != (width // Q4_BLOCK, Q4_BLOCK) or d.shape != codes.shape[:2]:
+            raise DecoderBuildError(f"token_embd.weight: Q8_0 blocks {codes.shape} do not cover width {width}")
+        self.g, self.width = g, width
+        self.codes = g.weight("token_embd.codes", codes)
+        self.scales = g.weight("token_embd.scales", d.astype(np.float32))
+
+    def rows(self, ids: str) -> str:
+        """The embedding rows of ``ids`` [B, S]: [B, S, width], float32."""
+        g = self.g
+        codes = g.op("Cast", [g.op("Gather", [self.codes, ids], name="embed_codes", axis=0)], name="embed_codes_f",
+                     to=onnx.TensorProto.FLOAT)  # [B, S, blocks, 32]
+        scales = g.op("Unsqueeze", [g.op("Gather", [self.scales, ids], name="embed_scales", axis=0), g.const([-1])],
+                      name="embed_scales_4d")  # [B, S, blocks, 1]
+        return g.op("Reshape", [g.op("Mul", [codes, scales], name="embed_blocks"), g.const([0, 0, self.width])],
+                    name="embed_tokens")
+
+    def logits(self, rows: str) -> str:
+        """The tied output layer over ``rows`` [B, width]: [B, vocab]."""
+        return self.g.op(self.OPERATOR, [rows, self.codes, self.scales], name="lm_head", domain=self.DOMAIN)
+
+
 class AeronavQ41Linear:
     """aeronav's own kernel, the custom operator ``ai.aeronav.MatMulQ4_1``
-    (runtime/core/src/q4_kernel.rs), for every Q4_1 linear layer: it takes the GGUF blocks as they
+    (runtime/core/src/gguf_kernels.rs), for every Q4_1 linear layer: it takes the GGUF blocks as they
     are, codes [N, K/32, 16] (byte j: code j in the low nibble, code j + 16 in the high one, GGUF's
     own order) and each block's d and m as f32 [N, K/32, 2], and computes d * q + m exactly, so no
     zero point or correction is needed. ONNX Runtime runs the graph only in a process that registers
@@ -327,8 +367,14 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
     for spec in in_specs:
         g.input(spec["name"], spec["dtype"], spec["shape"])
 
-    embed = g.weight("token_embd.weight", weights["token_embd.weight"])
-    hidden = g.op("Gather", [embed, "input_ids"], name="embed_tokens", axis=0)
+    embed_tensor = raw_tensors["token_embd.weight"]
+    q8_embedding = None
+    if quantised and q4_kernel == "aeronav" and embed_tensor.tensor_type == gguf.GGMLQuantizationType.Q8_0:
+        q8_embedding = AeronavQ80Embedding(g, *q8_0_blocks(embed_tensor), config.width)
+        hidden = q8_embedding.rows("input_ids")
+    else:
+        embed = g.weight("token_embd.weight", weights["token_embd.weight"])
+        hidden = g.op("Gather", [embed, "input_ids"], name="embed_tokens", axis=0)
 
     seq_len = g.op("Shape", ["input_ids"], name="seq_len", start=1, end=2)
     mask_len = g.op("Shape", ["attention_mask"], name="mask_len", start=1, end=2)
@@ -416,7 +462,10 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         per_row = g.op("Reshape", [flat, rows_shape], name="final_rows")  # [B, S, width]
         last = g.op("Reshape", [g.op("Gather", [per_row, g.const([-1])], name="final_last", axis=1),  # [B, 1, width]
                                 g.const([-1, c.width])], name="final_last_rows")  # [B, width]
-        logits = g.op("Gemm", [last, embed], name="lm_head", transB=1)  # tied: reuse the embedding matrix
+        if q8_embedding is not None:
+            logits = q8_embedding.logits(last)
+        else:
+            logits = g.op("Gemm", [last, embed], name="lm_head", transB=1)  # tied: reuse the embedding matrix
         g.op("Unsqueeze", [logits, g.const([1])], name="logits_3d", out="logits")
         for spec in out_specs:
             g.outputs.append(onnx.helper.make_tensor_value_info(
@@ -425,7 +474,7 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         kind = " — fp32"
         if quantised and q4_kernel == "aeronav":
             extra = {**(extra or {}), AeronavQ41Linear.DOMAIN: 1}
-            kind = " — 4-bit ai.aeronav.MatMulQ4_1"
+            kind = " — 4-bit ai.aeronav.MatMulQ4_1" + (", 8-bit ai.aeronav.MatMulQ8_0 output" if q8_embedding else "")
         elif quantised:
             kind = " — 4-bit MatMulNBits"
         doc = "SmolLM2-135M-Instruct decoder with KV cache, converted from GGUF Q4_1 (aeronav builder)"
@@ -518,12 +567,20 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
 def check_aeronav_q4_weights(model: onnx.ModelProto, reader: gguf.GGUFReader) -> int:
     """Every ``ai.aeronav.MatMulQ4_1`` layer of ``model`` dequantised from its packed initializers
     (d * q + m in f32, as the kernel computes it) against the GGUF's own dequantisation of the same
-    rows, stacked as the graph stacks them; raises unless they are equal. Returns the layers checked."""
+    rows, stacked as the graph stacks them, and the ``ai.aeronav.MatMulQ8_0`` output layer's
+    (d * q) against the token embedding's; raises unless they are equal. Returns the layers checked."""
     weights = dequantised_tensors(reader)
     inits = {t.name: t for t in model.graph.initializer}
     config = read_config(reader)
     checked = 0
     for node in model.graph.node:
+        if node.op_type == AeronavQ80Embedding.OPERATOR:
+            codes = onnx.numpy_helper.to_array(inits[node.input[1]]).astype(np.float32)
+            scales = onnx.numpy_helper.to_array(inits[node.input[2]])
+            got = (scales[..., None] * codes).reshape(codes.shape[0], -1)
+            if not np.array_equal(got, weights["token_embd.weight"]):
+                raise DecoderBuildError(f"{node.name}: Q8_0 weights differ from the GGUF's token embedding")
+            checked += 1
         if node.op_type != AeronavQ41Linear.OPERATOR:
             continue
         codes = onnx.numpy_helper.to_array(inits[node.input[1]])

@@ -45,7 +45,7 @@ fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
     greedy_matches_the_numpy_reference(&fp32_generator());
 }
 
-/// The 4-bit graph on aeronav's own Q4_1 operator (`aeronav_core::q4_kernel`, run by ONNX
+/// The 4-bit graph on aeronav's own Q4_1 and Q8_0 operators (`aeronav_core::gguf_kernels`, run by ONNX
 /// Runtime inside the real session) computes the GGUF's weights exactly, so it decodes what the
 /// numpy forward of the dequantised weights decodes; plain onnxruntime cannot run it, so this is
 /// its France check.

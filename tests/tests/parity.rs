@@ -11,7 +11,7 @@ use aeronav_tests::{default_bundle, run_python, tiny_bundle};
 
 /// Graphs on aeronav's own Q4_1 operator, with the tests that check them instead:
 /// `tests/tests/generate_default.rs::the_q4_aeronav_decoder_matches_the_numpy_reference_token_for_token`
-/// and `tests/tests/q4_operator.rs`.
+/// and `tests/tests/gguf_operators.rs`.
 const ONLY_AERONAV_RUNS: [&str; 1] = ["decoder.q4_aeronav"];
 
 fn check_bundle(bundle_dir: &Path) {

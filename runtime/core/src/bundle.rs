@@ -834,7 +834,7 @@ pub(crate) fn open_session(
         .map_err(|e| Error::ort(ctx(), e))?
         .with_inter_threads(1)
         .map_err(|e| Error::ort(ctx(), e))?
-        .with_operators(crate::q4_kernel::domain().map_err(|e| Error::ort(ctx(), e))?)
+        .with_operators(crate::gguf_kernels::domain().map_err(|e| Error::ort(ctx(), e))?)
         .map_err(|e| Error::ort(ctx(), e))?;
     // Sessions share the environment's pool of `SHARED_POOL_THREADS`; one that asks for another
     // count gets a pool of its own (with the thread counts set above).
@@ -873,7 +873,7 @@ pub(crate) fn open_session(
             )
             .map_err(|e| Error::ort(ctx(), e))?;
     }
-    crate::q4_kernel::registering(|| builder.commit_from_file(path))
+    crate::gguf_kernels::registering(|| builder.commit_from_file(path))
         .map_err(|e| Error::ort(ctx(), e))
 }
 

@@ -3,8 +3,8 @@
 //! It opens model bundles (a directory with `manifest.json`, ONNX graphs, tokenizers and plugin
 //! configuration), verifies every pinned file, loads ONNX Runtime once per process, opens one session
 //! per graph and checks each graph against the contract of its role. Pipelines and generation build on
-//! the [`bundle::LoadedBundle`] this crate produces. Every session can run aeronav's own 4-bit
-//! operator ([`q4_kernel`]), which the default bundle's `q4_aeronav` decoder uses.
+//! the [`bundle::LoadedBundle`] this crate produces. Every session can run aeronav's own GGUF block
+//! operators ([`gguf_kernels`]), which the default bundle's `q4_aeronav` decoder uses.
 
 pub mod bundle;
 pub mod contract;
@@ -12,6 +12,7 @@ pub mod dialogue;
 pub mod encoders;
 pub mod error;
 pub mod generate;
+pub mod gguf_kernels;
 pub mod graph_cache;
 pub mod image;
 pub mod manifest;
@@ -19,7 +20,6 @@ pub mod navigator;
 pub mod npy;
 pub mod ort_env;
 pub mod paths;
-pub mod q4_kernel;
 pub mod tensor;
 
 pub use bundle::{Bundle, LoadOptions, LoadedBundle, Problem};

@@ -1,7 +1,7 @@
-//! aeronav's Q4_1 operator (`aeronav_core::q4_kernel`) inside real ONNX Runtime sessions opened the
-//! way a bundle's graphs are, on a one-layer bundle that `models/builder/parity/q4_operator.py`
-//! writes from seeded Q4_1 blocks (as the `projector` role, whose contract is one tensor in and
-//! one out).
+//! aeronav's GGUF block operators (`aeronav_core::gguf_kernels`) inside real ONNX Runtime
+//! sessions opened the way a bundle's graphs are, on one-layer bundles that
+//! `models/builder/parity/gguf_operators.py` writes from seeded Q4_1 and Q8_0 blocks (as the
+//! `projector` role, whose contract is one tensor in and one out).
 
 use std::path::Path;
 
@@ -11,11 +11,11 @@ use aeronav_core::npy::read_npy;
 use aeronav_core::tensor::Tensor;
 use aeronav_tests::run_python;
 
-/// A fresh one-layer bundle from `q4_operator.py`, in a temporary directory.
+/// A fresh one-layer bundle from `gguf_operators.py`, in a temporary directory.
 fn probe_bundle() -> tempfile::TempDir {
     let dir = tempfile::tempdir().unwrap();
     run_python(
-        "models/builder/parity/q4_operator.py",
+        "models/builder/parity/gguf_operators.py",
         &["--out", dir.path().to_str().unwrap()],
     );
     dir
@@ -32,17 +32,16 @@ fn load(dir: &Path, variant: Option<&str>) -> LoadedBundle {
     Bundle::open(dir).unwrap().load(&options).unwrap()
 }
 
-#[test]
-fn the_operator_computes_q4_1_layers_and_names_the_input_that_does_not_fit() {
-    let dir = probe_bundle();
-    let x = read_npy(&dir.path().join("x.npy")).unwrap();
-    let want = read_npy(&dir.path().join("y.npy")).unwrap();
+/// The variant's outputs for all of `x.npy`'s rows (the prompt path), for one row (the per-token
+/// one) and for none (an empty output) against `want` (the float64 products, stored as f32).
+fn assert_products(dir: &Path, variant: Option<&str>, want: &str) {
+    let x = read_npy(&dir.join("x.npy")).unwrap();
+    let want = read_npy(&dir.join(want)).unwrap();
     let (rows, k) = (x.shape[0], x.shape[1]);
     let (want, xs) = (want.as_f32().unwrap(), x.as_f32().unwrap());
     let n = want.len() / rows;
-    let loaded = load(dir.path(), None);
+    let loaded = load(dir, variant);
     let layer = loaded.graph("projector").unwrap();
-    // Several rows take the prompt path, one row the per-token one; no rows give an empty output.
     for (label, first, count) in [("all rows", 0, rows), ("one row", 1, 1), ("no rows", 0, 0)] {
         let input = Tensor::f32([1, count, k], xs[first * k..(first + count) * k].to_vec());
         let y = layer
@@ -50,33 +49,51 @@ fn the_operator_computes_q4_1_layers_and_names_the_input_that_does_not_fit() {
             .unwrap()
             .remove("embeddings")
             .unwrap();
-        assert_eq!(y.shape, [1, count, n], "{label}");
+        assert_eq!(y.shape, [1, count, n], "{variant:?}, {label}");
         let expected = &want[first * n..(first + count) * n];
         for (got, w) in y.as_f32().unwrap().iter().zip(expected) {
             assert!(
                 (got - w).abs() <= 1e-4 * (1.0 + w.abs()),
-                "{label}: {got} against {w}"
+                "{variant:?}, {label}: {got} against {w}"
             );
         }
     }
+}
 
-    let bad = load(dir.path(), Some("bad_scales"));
-    let input = Tensor::f32([1, 1, k], xs[..k].to_vec());
-    let message = bad
+/// The error of one row through `variant`, whose scales do not fit its codes.
+fn run_error(dir: &Path, variant: &str) -> String {
+    let x = read_npy(&dir.join("x.npy")).unwrap();
+    let k = x.shape[1];
+    let input = Tensor::f32([1, 1, k], x.as_f32().unwrap()[..k].to_vec());
+    load(dir, Some(variant))
         .graph("projector")
         .unwrap()
         .run(&[("features", &input)])
         .unwrap_err()
-        .to_string();
+        .to_string()
+}
+
+#[test]
+fn the_operators_compute_their_blocks_and_name_the_input_that_does_not_fit() {
+    let dir = probe_bundle();
+    assert_products(dir.path(), None, "y.npy");
+    assert_products(dir.path(), Some("q8_0"), "y_q8_0.npy");
+
+    let message = run_error(dir.path(), "bad_scales");
     assert!(
         message.contains("MatMulQ4_1") && message.contains("`scale_min`"),
+        "{message}"
+    );
+    let message = run_error(dir.path(), "bad_q8_0_scales");
+    assert!(
+        message.contains("MatMulQ8_0") && message.contains("`scales` is [40, 2]"),
         "{message}"
     );
 }
 
 /// Sessions created at once from several threads, the first of this process among them: ONNX
 /// Runtime's table of custom domains is entered without a lock, so the first session that adds
-/// aeronav's is created alone (`q4_kernel::registering`), and every load succeeds.
+/// aeronav's is created alone (`gguf_kernels::registering`), and every load succeeds.
 #[test]
 fn bundles_loaded_from_several_threads_at_once_all_open() {
     let dir = probe_bundle();

@@ -1,15 +1,19 @@
-//! aeronav's kernel for 4-bit linear layers in GGUF's Q4_1 form, registered with ONNX Runtime as
-//! the custom operator `ai.aeronav.MatMulQ4_1`.
+//! aeronav's kernels for linear layers in GGUF's block formats, registered with ONNX Runtime as the
+//! custom operators `ai.aeronav.MatMulQ4_1` (4-bit, the decoder's layers) and
+//! `ai.aeronav.MatMulQ8_0` (8-bit, the decoder's tied token embedding as its output layer).
 //!
 //! ONNX Runtime 1.31's `MatMulNBits` with fp32 activations dequantises its weights before every
 //! product, so one decoded token costs several times the time it takes to read the weights, and
 //! Q4_1's per-block minimum needs an extra correction around it (models/BUILDER.md, "q4_aeronav
-//! variant"). This kernel computes Q4_1 directly:
-//! `y[r, n] = Σ_b d[n,b] · Σ_j q[n,b,j] · x[r, 32b + j] + m[n,b] · Σ_j x[r, 32b + j]`.
+//! variant"). These kernels compute the blocks directly:
+//! - Q4_1: `y[r, n] = Σ_b d[n,b] · Σ_j q[n,b,j] · x[r, 32b + j] + m[n,b] · Σ_j x[r, 32b + j]`.
+//!   Inputs: `x` f32 `[..., K]`; `codes` u8 `[N, K/32, 16]`, where byte `j` of a block holds
+//!   code `j` in its low nibble and code `j + 16` in its high one; `scale_min` f32
+//!   `[N, K/32, 2]`, each block's `d` and `m`.
+//! - Q8_0: `y[r, n] = Σ_b d[n,b] · Σ_j q[n,b,j] · x[r, 32b + j]`, with `q` signed. Inputs: `x` f32
+//!   `[..., K]`; `codes` i8 `[N, K/32, 32]`, GGUF's order; `scales` f32 `[N, K/32]`.
 //!
-//! Inputs: `x` f32 `[..., K]`; `codes` u8 `[N, K/32, 16]`, where byte `j` of a block holds code
-//! `j` in its low nibble and code `j + 16` in its high one; `scale_min` f32 `[N, K/32, 2]`, each
-//! block's `d` and `m`. Output: f32 `[..., N]`.
+//! Output: f32 `[..., N]`.
 //!
 //! One token's products (one input row) use fused multiply-adds in a fixed order, in AVX2 + FMA
 //! where the CPU has them and in portable code (`f32::mul_add`) on other architectures: both give
@@ -23,16 +27,72 @@ use ort::operator::{
 };
 use ort::value::TensorElementType;
 
-/// The operator's domain in a graph.
+/// The operators' domain in a graph.
 pub const DOMAIN: &str = "ai.aeronav";
-/// The operator's name in a graph.
-pub const OPERATOR: &str = "MatMulQ4_1";
-/// Weights per Q4_1 block.
+/// Weights per block, in both formats.
 pub const BLOCK: usize = 32;
-/// Bytes of codes per block.
-const BLOCK_BYTES: usize = BLOCK / 2;
-/// Lanes of the accumulators (two AVX2 registers).
+/// Lanes of the accumulators (two AVX2 registers): lane `j` sums the products of codes `j` and
+/// `j + 16` of every block.
 const LANES: usize = 16;
+
+/// A GGUF block format with an operator here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Format {
+    /// 4-bit codes with a scale and a minimum per block.
+    Q4_1,
+    /// Signed 8-bit codes with a scale per block.
+    Q8_0,
+}
+
+impl Format {
+    /// The operator's name in a graph.
+    pub const fn operator(self) -> &'static str {
+        match self {
+            Format::Q4_1 => "MatMulQ4_1",
+            Format::Q8_0 => "MatMulQ8_0",
+        }
+    }
+
+    /// Bytes of codes per block.
+    const fn code_bytes(self) -> usize {
+        match self {
+            Format::Q4_1 => BLOCK / 2,
+            Format::Q8_0 => BLOCK,
+        }
+    }
+
+    /// Floats of the third input per block: `d` and `m`, or `d`.
+    const fn scales(self) -> usize {
+        match self {
+            Format::Q4_1 => 2,
+            Format::Q8_0 => 1,
+        }
+    }
+
+    const fn code_type(self) -> TensorElementType {
+        match self {
+            Format::Q4_1 => TensorElementType::Uint8,
+            Format::Q8_0 => TensorElementType::Int8,
+        }
+    }
+
+    /// The third input's name.
+    const fn scales_name(self) -> &'static str {
+        match self {
+            Format::Q4_1 => "scale_min",
+            Format::Q8_0 => "scales",
+        }
+    }
+
+    /// Codes `j` and `j + 16` of a block, for `j < 16`.
+    #[inline(always)]
+    fn code_pair(self, block: &[u8], j: usize) -> (f32, f32) {
+        match self {
+            Format::Q4_1 => ((block[j] & 0x0f) as f32, (block[j] >> 4) as f32),
+            Format::Q8_0 => (block[j] as i8 as f32, block[j + LANES] as i8 as f32),
+        }
+    }
+}
 /// Output columns one task of the intra-op pool computes for one token: small tasks keep the two
 /// threads equally busy.
 const COLUMNS_PER_TOKEN_TASK: usize = 64;
@@ -47,9 +107,11 @@ thread_local! {
     };
 }
 
-/// The domain to add to a session: the graphs that use the operator need it, the others ignore it.
+/// The domain to add to a session: the graphs that use the operators need it, the others ignore it.
 pub(crate) fn domain() -> ort::Result<OperatorDomain> {
-    OperatorDomain::new(DOMAIN)?.add(MatMulQ41)
+    OperatorDomain::new(DOMAIN)?
+        .add(BlockMatMul(Format::Q4_1))?
+        .add(BlockMatMul(Format::Q8_0))
 }
 
 /// Whether a session with the domain has been created in this process.
@@ -75,19 +137,20 @@ pub(crate) fn registering<T, E>(create: impl FnOnce() -> Result<T, E>) -> Result
     created
 }
 
-struct MatMulQ41;
+/// The operator of one format.
+struct BlockMatMul(Format);
 
-impl Operator for MatMulQ41 {
+impl Operator for BlockMatMul {
     type Kernel<'attr> = BoxedKernel<'attr>;
 
     fn name(&self) -> &str {
-        OPERATOR
+        self.0.operator()
     }
 
     fn inputs(&self) -> impl IntoIterator<Item = OperatorInput> {
         [
             OperatorInput::required(TensorElementType::Float32),
-            OperatorInput::required(TensorElementType::Uint8),
+            OperatorInput::required(self.0.code_type()),
             OperatorInput::required(TensorElementType::Float32),
         ]
     }
@@ -97,46 +160,63 @@ impl Operator for MatMulQ41 {
     }
 
     fn create_kernel<'attr>(&self, _: &KernelContext<'attr>) -> ort::Result<Self::Kernel<'attr>> {
-        Ok(Box::new(compute))
+        let format = self.0;
+        Ok(Box::new(move |ctx: &ComputeContext| compute(ctx, format)))
     }
 }
 
 /// The kernel's entry: a panic (a bug here) becomes the node's error instead of unwinding into
 /// ONNX Runtime, which would abort the process.
-fn compute(ctx: &ComputeContext) -> ort::Result<()> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| compute_checked(ctx)))
-        .unwrap_or_else(|_| Err(panicked()))
+fn compute(ctx: &ComputeContext, format: Format) -> ort::Result<()> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        compute_checked(ctx, format)
+    }))
+    .unwrap_or_else(|_| Err(panicked(format)))
 }
 
-fn panicked() -> ort::Error {
+fn panicked(format: Format) -> ort::Error {
     ort::Error::new(format!(
-        "{DOMAIN}.{OPERATOR}: the kernel panicked (a bug in aeronav; the panic message is on stderr)"
+        "{DOMAIN}.{}: the kernel panicked (a bug in aeronav; the panic message is on stderr)",
+        format.operator()
     ))
 }
 
-fn compute_checked(ctx: &ComputeContext) -> ort::Result<()> {
+fn compute_checked(ctx: &ComputeContext, format: Format) -> ort::Result<()> {
+    let op = format.operator();
     let input = |i: usize, name: &str| {
-        ctx.input(i)?.ok_or_else(|| {
-            ort::Error::new(format!("{DOMAIN}.{OPERATOR}: input `{name}` is missing"))
-        })
+        ctx.input(i)?
+            .ok_or_else(|| ort::Error::new(format!("{DOMAIN}.{op}: input `{name}` is missing")))
     };
-    let (x_input, codes_input, sm_input) =
-        (input(0, "x")?, input(1, "codes")?, input(2, "scale_min")?);
+    let (x_input, codes_input, sm_input) = (
+        input(0, "x")?,
+        input(1, "codes")?,
+        input(2, format.scales_name())?,
+    );
     let (x_shape, x) = x_input.try_extract_tensor::<f32>()?;
-    let (c_shape, codes) = codes_input.try_extract_tensor::<u8>()?;
+    let (c_shape, codes) = match format {
+        Format::Q4_1 => codes_input.try_extract_tensor::<u8>()?,
+        Format::Q8_0 => {
+            let (shape, codes) = codes_input.try_extract_tensor::<i8>()?;
+            // SAFETY: i8 and u8 have the same size and alignment; the bytes are read back as
+            // i8 (`Format::code_pair`, `dot_pair_avx2`).
+            let bytes = unsafe { std::slice::from_raw_parts(codes.as_ptr().cast(), codes.len()) };
+            (shape, bytes)
+        }
+    };
     let (s_shape, scale_min) = sm_input.try_extract_tensor::<f32>()?;
-    let shape = Shapes::check(x_shape, c_shape, s_shape)
-        .map_err(|m| ort::Error::new(format!("{DOMAIN}.{OPERATOR}: {m}")))?;
+    let shape = Shapes::check(format, x_shape, c_shape, s_shape)
+        .map_err(|m| ort::Error::new(format!("{DOMAIN}.{op}: {m}")))?;
     let mut out_shape = x_shape.to_vec();
     *out_shape.last_mut().expect("x has a last axis (checked)") = shape.n as i64;
     let mut y_value = ctx
         .output(0, out_shape)?
-        .ok_or_else(|| ort::Error::new(format!("{DOMAIN}.{OPERATOR}: output `y` is missing")))?;
+        .ok_or_else(|| ort::Error::new(format!("{DOMAIN}.{op}: output `y` is missing")))?;
     let (_, y) = y_value.try_extract_tensor_mut::<f32>()?;
     if shape.m == 0 {
         return Ok(()); // no rows, an empty output
     }
     let weights = Weights {
+        format,
         codes,
         scale_min,
         blocks: shape.k / BLOCK,
@@ -173,7 +253,7 @@ fn compute_checked(ctx: &ComputeContext) -> ort::Result<()> {
         }
     })?;
     match failed.into_inner() {
-        true => Err(panicked()),
+        true => Err(panicked(format)),
         false => Ok(()),
     }
 }
@@ -187,7 +267,7 @@ struct Shapes {
 }
 
 impl Shapes {
-    fn check(x: &[i64], codes: &[i64], scale_min: &[i64]) -> Result<Shapes, String> {
+    fn check(format: Format, x: &[i64], codes: &[i64], scales: &[i64]) -> Result<Shapes, String> {
         let k = match x.last() {
             Some(&k) if k > 0 && (k as usize).is_multiple_of(BLOCK) => k as usize,
             _ => {
@@ -197,18 +277,25 @@ impl Shapes {
             }
         };
         let blocks = (k / BLOCK) as i64;
+        let (code_bytes, code_type) = match format {
+            Format::Q4_1 => (format.code_bytes(), "u8"),
+            Format::Q8_0 => (format.code_bytes(), "i8"),
+        };
         let n = match codes {
-            [n, b, bytes] if *n > 0 && *b == blocks && *bytes == BLOCK_BYTES as i64 => *n,
+            [n, b, bytes] if *n > 0 && *b == blocks && *bytes == code_bytes as i64 => *n,
             _ => {
                 return Err(format!(
-                    "`codes` is {codes:?}: expected u8 [N, {blocks}, {BLOCK_BYTES}] for K = {k}"
+                    "`codes` is {codes:?}: expected {code_type} [N, {blocks}, {code_bytes}] for \
+                     K = {k}"
                 ))
             }
         };
-        if scale_min != [n, blocks, 2] {
-            return Err(format!(
-                "`scale_min` is {scale_min:?}: expected f32 [{n}, {blocks}, 2]"
-            ));
+        let (want, name): (&[i64], _) = match format {
+            Format::Q4_1 => (&[n, blocks, 2], format.scales_name()),
+            Format::Q8_0 => (&[n, blocks], format.scales_name()),
+        };
+        if scales != want {
+            return Err(format!("`{name}` is {scales:?}: expected f32 {want:?}"));
         }
         let m = x[..x.len() - 1].iter().product::<i64>() as usize;
         Ok(Shapes {
@@ -219,8 +306,9 @@ impl Shapes {
     }
 }
 
-/// One layer's weights as the operator receives them.
+/// One layer's weights as the operator receives them (for Q8_0, `scale_min` holds only `d`).
 struct Weights<'a> {
+    format: Format,
     codes: &'a [u8],
     scale_min: &'a [f32],
     blocks: usize,
@@ -228,10 +316,10 @@ struct Weights<'a> {
 
 impl Weights<'_> {
     fn row(&self, n: usize) -> (&[u8], &[f32]) {
-        let b = self.blocks;
+        let (b, bytes, scales) = (self.blocks, self.format.code_bytes(), self.format.scales());
         (
-            &self.codes[n * b * BLOCK_BYTES..(n + 1) * b * BLOCK_BYTES],
-            &self.scale_min[n * b * 2..(n + 1) * b * 2],
+            &self.codes[n * b * bytes..(n + 1) * b * bytes],
+            &self.scale_min[n * b * scales..(n + 1) * b * scales],
         )
     }
 }
@@ -248,8 +336,8 @@ fn block_sums(x: &[f32]) -> Vec<f32> {
     x.chunks_exact(BLOCK)
         .map(|b| {
             let mut s = 0.0f32;
-            for j in 0..BLOCK_BYTES {
-                s += b[j] + b[j + BLOCK_BYTES];
+            for j in 0..LANES {
+                s += b[j] + b[j + LANES];
             }
             s
         })
@@ -326,26 +414,10 @@ impl Kernel {
             #[cfg(target_arch = "x86_64")]
             Kernel::Unfused => portable_columns::<false>(w, x, sums, columns, part),
             #[cfg(target_arch = "x86_64")]
-            Kernel::Avx2Fma => {
-                // Two weight rows at a time share the loads of x.
-                let mut c = 0;
-                let mut n = columns.start;
-                while n + 1 < columns.end {
-                    let (a, b) = (w.row(n), w.row(n + 1));
-                    // SAFETY: `detect` saw AVX2 and FMA on this CPU; the rows and x have the
-                    // lengths `Shapes::check` checked.
-                    let (ya, yb) = unsafe { dot_codes_pair_avx2(a, b, x, sums) };
-                    part[c] = ya;
-                    part[c + 1] = yb;
-                    c += 2;
-                    n += 2;
-                }
-                if n < columns.end {
-                    let a = w.row(n);
-                    // SAFETY: as above; the last row is paired with itself.
-                    part[c] = unsafe { dot_codes_pair_avx2(a, a, x, sums) }.0;
-                }
-            }
+            Kernel::Avx2Fma => match w.format {
+                Format::Q4_1 => avx2_columns::<false>(w, x, sums, columns, part),
+                Format::Q8_0 => avx2_columns::<true>(w, x, sums, columns, part),
+            },
         }
     }
 
@@ -365,13 +437,15 @@ impl Kernel {
         for (t, n) in columns.enumerate() {
             let (codes, sm) = w.row(n);
             let row = &mut tile[t * k..(t + 1) * k];
-            match self {
-                Kernel::Portable => dequantise::<true>(codes, sm, row),
+            match (self, w.format) {
+                // d · q is exact in f32 (an f16 times a byte), so every form gives these bits.
+                (_, Format::Q8_0) => dequantise_q8_0(codes, sm, row),
+                (Kernel::Portable, Format::Q4_1) => dequantise::<true>(codes, sm, row),
                 #[cfg(target_arch = "x86_64")]
-                Kernel::Unfused => dequantise::<false>(codes, sm, row),
+                (Kernel::Unfused, Format::Q4_1) => dequantise::<false>(codes, sm, row),
                 // SAFETY: `detect` saw AVX2 and FMA on this CPU.
                 #[cfg(target_arch = "x86_64")]
-                Kernel::Avx2Fma => unsafe { dequantise_avx2(codes, sm, row) },
+                (Kernel::Avx2Fma, Format::Q4_1) => unsafe { dequantise_avx2(codes, sm, row) },
             }
         }
         let x = ndarray::ArrayView2::from_shape((m, k), x).expect("x holds M rows of K");
@@ -402,47 +476,85 @@ fn portable_columns<const FUSED: bool>(
 ) {
     for (c, n) in columns.enumerate() {
         let (codes, sm) = w.row(n);
-        part[c] = dot_codes::<FUSED>(codes, sm, x, sums);
+        part[c] = dot_codes::<FUSED>(w.format, codes, sm, x, sums);
     }
 }
 
-/// One output of one input row, from the codes: per block, `d · Σ q·x` in 16 lanes, plus
+/// One output of one input row, from the codes: per block, `d · Σ q·x` in 16 lanes, plus (Q4_1)
 /// `m · Σ x`; the multiply-adds fused when `FUSED`.
 #[inline(always)]
-fn dot_codes<const FUSED: bool>(codes: &[u8], sm: &[f32], x: &[f32], sums: &[f32]) -> f32 {
+fn dot_codes<const FUSED: bool>(
+    format: Format,
+    codes: &[u8],
+    sm: &[f32],
+    x: &[f32],
+    sums: &[f32],
+) -> f32 {
     let mut acc = [0.0f32; LANES];
     let mut offset = 0.0f32;
     for ((block, xb), (dm, s)) in codes
-        .chunks_exact(BLOCK_BYTES)
+        .chunks_exact(format.code_bytes())
         .zip(x.chunks_exact(BLOCK))
-        .zip(sm.chunks_exact(2).zip(sums))
+        .zip(sm.chunks_exact(format.scales()).zip(sums))
     {
         for j in 0..LANES {
-            let lo = (block[j] & 0x0f) as f32;
-            let hi = (block[j] >> 4) as f32;
+            let (lo, hi) = format.code_pair(block, j);
             let t = multiply_add::<FUSED>(hi, xb[j + LANES], lo * xb[j]);
             acc[j] = multiply_add::<FUSED>(dm[0], t, acc[j]);
         }
-        offset = multiply_add::<FUSED>(dm[1], *s, offset);
+        if format == Format::Q4_1 {
+            offset = multiply_add::<FUSED>(dm[1], *s, offset);
+        }
     }
     lane_sum(&acc) + offset
+}
+
+/// `part[c] = y[columns.start + c]` of one input row in AVX2 and FMA, two weight rows at a time
+/// sharing the loads of x; Q8_0's codes when `Q8`, Q4_1's otherwise.
+#[cfg(target_arch = "x86_64")]
+fn avx2_columns<const Q8: bool>(
+    w: &Weights,
+    x: &[f32],
+    sums: &[f32],
+    columns: std::ops::Range<usize>,
+    part: &mut [f32],
+) {
+    let mut c = 0;
+    let mut n = columns.start;
+    while n + 1 < columns.end {
+        let (a, b) = (w.row(n), w.row(n + 1));
+        // SAFETY: `Kernel::detect` saw AVX2 and FMA on this CPU (the only way to this kernel);
+        // the rows and x have the lengths `Shapes::check` checked.
+        let (ya, yb) = unsafe { dot_pair_avx2::<Q8>(a, b, x, sums) };
+        part[c] = ya;
+        part[c + 1] = yb;
+        c += 2;
+        n += 2;
+    }
+    if n < columns.end {
+        let a = w.row(n);
+        // SAFETY: as above; the last row is paired with itself.
+        part[c] = unsafe { dot_pair_avx2::<Q8>(a, a, x, sums) }.0;
+    }
 }
 
 /// `dot_codes` of two weight rows in AVX2 and FMA, operation for operation (lanes 0 – 7 and
 /// 8 – 15 in two registers, the same lane sum), so it gives the same bits.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
-unsafe fn dot_codes_pair_avx2(
+unsafe fn dot_pair_avx2<const Q8: bool>(
     (codes_a, sm_a): (&[u8], &[f32]),
     (codes_b, sm_b): (&[u8], &[f32]),
     x: &[f32],
     sums: &[f32],
 ) -> (f32, f32) {
     use std::arch::x86_64::*;
+    let format = if Q8 { Format::Q8_0 } else { Format::Q4_1 };
+    let (bytes, scales) = (format.code_bytes(), format.scales());
     let blocks = sums.len();
-    debug_assert!(codes_a.len() == blocks * BLOCK_BYTES && codes_b.len() == codes_a.len());
+    debug_assert!(codes_a.len() == blocks * bytes && codes_b.len() == codes_a.len());
     debug_assert!(
-        x.len() == blocks * BLOCK && sm_a.len() == 2 * blocks && sm_b.len() == sm_a.len()
+        x.len() == blocks * BLOCK && sm_a.len() == scales * blocks && sm_b.len() == sm_a.len()
     );
     let nibble = _mm256_set1_epi32(0x0f);
     let zero = _mm256_setzero_ps();
@@ -456,24 +568,56 @@ unsafe fn dot_codes_pair_avx2(
             _mm256_loadu_ps(xp.add(LANES + 8)),
         );
         let s = *sums.get_unchecked(b);
+        if Q8 {
+            // A byte per weight outruns what one thread's demand loads fetch: the output layer
+            // took 4.6 ms on one thread without asking for the codes 1 KiB ahead and 2.1 with
+            // (tests::kernel_times; Q4_1's half byte did not change). A prefetch past the end
+            // of the rows is only a hint and does not fault.
+            const AHEAD: usize = 1024;
+            for row in [codes_a, codes_b] {
+                let at = row.as_ptr().wrapping_add(b * bytes + AHEAD);
+                _mm_prefetch::<_MM_HINT_T0>(at as *const i8);
+            }
+        }
         for (codes, sm, acc0, acc1, offset) in [
             (codes_a, sm_a, &mut acc_a0, &mut acc_a1, &mut offset_a),
             (codes_b, sm_b, &mut acc_b0, &mut acc_b1, &mut offset_b),
         ] {
-            // Bytes 0 – 7 hold codes 0 – 7 and 16 – 23, bytes 8 – 15 codes 8 – 15 and 24 – 31.
-            let p = codes.as_ptr().add(b * BLOCK_BYTES);
-            let bytes0 = _mm256_cvtepu8_epi32(_mm_loadl_epi64(p as *const __m128i));
-            let bytes1 = _mm256_cvtepu8_epi32(_mm_loadl_epi64(p.add(8) as *const __m128i));
-            let lo0 = _mm256_cvtepi32_ps(_mm256_and_si256(bytes0, nibble));
-            let hi0 = _mm256_cvtepi32_ps(_mm256_srli_epi32(bytes0, 4));
-            let lo1 = _mm256_cvtepi32_ps(_mm256_and_si256(bytes1, nibble));
-            let hi1 = _mm256_cvtepi32_ps(_mm256_srli_epi32(bytes1, 4));
+            let p = codes.as_ptr().add(b * bytes);
+            // Macros rather than closures, which would not be compiled with this function's
+            // target features.
+            macro_rules! load {
+                ($at:expr) => {
+                    _mm_loadl_epi64(p.add($at) as *const __m128i)
+                };
+            }
+            macro_rules! code {
+                ($at:expr) => {
+                    _mm256_cvtepi32_ps(_mm256_cvtepi8_epi32(load!($at)))
+                };
+            }
+            let (lo0, hi0, lo1, hi1) = if Q8 {
+                // Codes 0 – 7, 8 – 15, 16 – 23 and 24 – 31 in bytes of the same numbers.
+                (code!(0), code!(LANES), code!(8), code!(LANES + 8))
+            } else {
+                // Bytes 0 – 7 hold codes 0 – 7 and 16 – 23, bytes 8 – 15 codes 8 – 15 and 24 – 31.
+                let bytes0 = _mm256_cvtepu8_epi32(load!(0));
+                let bytes1 = _mm256_cvtepu8_epi32(load!(8));
+                (
+                    _mm256_cvtepi32_ps(_mm256_and_si256(bytes0, nibble)),
+                    _mm256_cvtepi32_ps(_mm256_srli_epi32(bytes0, 4)),
+                    _mm256_cvtepi32_ps(_mm256_and_si256(bytes1, nibble)),
+                    _mm256_cvtepi32_ps(_mm256_srli_epi32(bytes1, 4)),
+                )
+            };
             let t0 = _mm256_fmadd_ps(hi0, x_hi0, _mm256_mul_ps(lo0, x_lo0));
             let t1 = _mm256_fmadd_ps(hi1, x_hi1, _mm256_mul_ps(lo1, x_lo1));
-            let d = _mm256_set1_ps(*sm.get_unchecked(2 * b));
+            let d = _mm256_set1_ps(*sm.get_unchecked(scales * b));
             *acc0 = _mm256_fmadd_ps(d, t0, *acc0);
             *acc1 = _mm256_fmadd_ps(d, t1, *acc1);
-            *offset = sm.get_unchecked(2 * b + 1).mul_add(s, *offset);
+            if !Q8 {
+                *offset = sm.get_unchecked(2 * b + 1).mul_add(s, *offset);
+            }
         }
     }
     (
@@ -495,10 +639,23 @@ unsafe fn lane_sum_avx2(acc0: std::arch::x86_64::__m256, acc1: std::arch::x86_64
     _mm_cvtss_f32(_mm_add_ss(pairs, _mm_shuffle_ps(pairs, pairs, 1)))
 }
 
-/// `d · q + m` for each weight of a row, the multiply-add fused when `FUSED`.
+/// `d · q` for each weight of a Q8_0 row.
+fn dequantise_q8_0(codes: &[u8], scales: &[f32], out: &mut [f32]) {
+    for ((block, d), o) in codes
+        .chunks_exact(BLOCK)
+        .zip(scales)
+        .zip(out.chunks_exact_mut(BLOCK))
+    {
+        for (o, &q) in o.iter_mut().zip(block) {
+            *o = d * q as i8 as f32;
+        }
+    }
+}
+
+/// `d · q + m` for each weight of a Q4_1 row, the multiply-add fused when `FUSED`.
 fn dequantise<const FUSED: bool>(codes: &[u8], sm: &[f32], out: &mut [f32]) {
     for ((block, dm), o) in codes
-        .chunks_exact(BLOCK_BYTES)
+        .chunks_exact(BLOCK / 2)
         .zip(sm.chunks_exact(2))
         .zip(out.chunks_exact_mut(BLOCK))
     {
@@ -515,10 +672,10 @@ fn dequantise<const FUSED: bool>(codes: &[u8], sm: &[f32], out: &mut [f32]) {
 unsafe fn dequantise_avx2(codes: &[u8], sm: &[f32], out: &mut [f32]) {
     use std::arch::x86_64::*;
     let blocks = sm.len() / 2;
-    debug_assert!(codes.len() == blocks * BLOCK_BYTES && out.len() == blocks * BLOCK);
+    debug_assert!(codes.len() == blocks * BLOCK / 2 && out.len() == blocks * BLOCK);
     let nibble = _mm256_set1_epi32(0x0f);
     for b in 0..blocks {
-        let p = codes.as_ptr().add(b * BLOCK_BYTES);
+        let p = codes.as_ptr().add(b * BLOCK / 2);
         let d = _mm256_set1_ps(*sm.get_unchecked(2 * b));
         let m = _mm256_set1_ps(*sm.get_unchecked(2 * b + 1));
         let o = out.as_mut_ptr().add(b * BLOCK);
@@ -548,8 +705,10 @@ fn lane_sum(acc: &[f32; LANES]) -> f32 {
 mod tests {
     use super::*;
 
+    const FORMATS: [Format; 2] = [Format::Q4_1, Format::Q8_0];
+
     /// Weights and input of one small layer, with codes, scales and minimums of every kind.
-    fn layer(m: usize, k: usize, n: usize) -> (Vec<u8>, Vec<f32>, Vec<f32>) {
+    fn layer(format: Format, m: usize, k: usize, n: usize) -> (Vec<u8>, Vec<f32>, Vec<f32>) {
         let mut state = 0x2545_f491u32;
         let mut next = || {
             state ^= state << 13;
@@ -557,8 +716,10 @@ mod tests {
             state ^= state << 5;
             state
         };
-        let codes = (0..n * k / 2).map(|_| next() as u8).collect();
-        let sm = (0..n * k / BLOCK * 2)
+        let codes = (0..n * k / BLOCK * format.code_bytes())
+            .map(|_| next() as u8)
+            .collect();
+        let sm = (0..n * k / BLOCK * format.scales())
             .map(|_| (next() % 2001) as f32 / 1000.0 - 1.0)
             .collect();
         let x = (0..m * k)
@@ -568,21 +729,29 @@ mod tests {
     }
 
     /// The product in f64 from the weights' definition.
-    fn reference(codes: &[u8], sm: &[f32], x: &[f32], m: usize, k: usize, n: usize) -> Vec<f64> {
+    fn reference(
+        format: Format,
+        (codes, sm, x): (&[u8], &[f32], &[f32]),
+        m: usize,
+        k: usize,
+        n: usize,
+    ) -> Vec<f64> {
         let mut y = vec![0.0; m * n];
         for r in 0..m {
             for c in 0..n {
                 let mut acc = 0.0f64;
                 for i in 0..k {
                     let (b, j) = (i / BLOCK, i % BLOCK);
-                    let byte = codes[(c * k / BLOCK + b) * BLOCK_BYTES + j % BLOCK_BYTES];
-                    let q = if j < BLOCK_BYTES {
-                        byte & 15
-                    } else {
-                        byte >> 4
+                    let block = c * k / BLOCK + b;
+                    let base = block * format.scales();
+                    let weight = match format {
+                        Format::Q4_1 => {
+                            let byte = codes[block * BLOCK / 2 + j % (BLOCK / 2)];
+                            let q = if j < BLOCK / 2 { byte & 15 } else { byte >> 4 };
+                            sm[base] as f64 * q as f64 + sm[base + 1] as f64
+                        }
+                        Format::Q8_0 => sm[base] as f64 * (codes[block * BLOCK + j] as i8) as f64,
                     };
-                    let base = (c * k / BLOCK + b) * 2;
-                    let weight = sm[base] as f64 * q as f64 + sm[base + 1] as f64;
                     acc += weight * x[r * k + i] as f64;
                 }
                 y[r * n + c] = acc;
@@ -593,14 +762,14 @@ mod tests {
 
     fn run(
         kernel: Kernel,
-        codes: &[u8],
-        sm: &[f32],
-        x: &[f32],
+        format: Format,
+        (codes, sm, x): (&[u8], &[f32], &[f32]),
         m: usize,
         k: usize,
         n: usize,
     ) -> Vec<f32> {
         let w = Weights {
+            format,
             codes,
             scale_min: sm,
             blocks: k / BLOCK,
@@ -626,17 +795,17 @@ mod tests {
     }
 
     #[test]
-    fn products_match_the_q4_1_definition_for_one_and_several_rows() {
+    fn products_match_the_formats_definitions_for_one_and_several_rows() {
         let (k, n) = (96, 7);
-        for kernel in kernels() {
+        for (kernel, format) in kernels().into_iter().flat_map(|k| FORMATS.map(|f| (k, f))) {
             for m in [1, 3] {
-                let (codes, sm, x) = layer(m, k, n);
-                let want = reference(&codes, &sm, &x, m, k, n);
-                let got = run(kernel, &codes, &sm, &x, m, k, n);
+                let (codes, sm, x) = layer(format, m, k, n);
+                let want = reference(format, (&codes, &sm, &x), m, k, n);
+                let got = run(kernel, format, (&codes, &sm, &x), m, k, n);
                 for (g, w) in got.iter().zip(&want) {
                     assert!(
                         (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
-                        "{kernel:?}, m = {m}: {g} against {w}"
+                        "{kernel:?}, {format:?}, m = {m}: {g} against {w}"
                     );
                 }
             }
@@ -648,50 +817,64 @@ mod tests {
     #[test]
     fn every_fused_instruction_set_gives_the_same_bits() {
         let (m, k, n) = (2, 64, 5);
-        let (codes, sm, x) = layer(m, k, n);
-        let portable = run(Kernel::Portable, &codes, &sm, &x, m, k, n);
-        let one_row = run(Kernel::Portable, &codes, &sm, &x[..k], 1, k, n);
-        #[cfg(target_arch = "x86_64")]
-        let fused = kernels().into_iter().filter(|k| *k != Kernel::Unfused);
-        #[cfg(not(target_arch = "x86_64"))]
-        let fused = kernels().into_iter();
-        for kernel in fused {
-            assert_eq!(
-                run(kernel, &codes, &sm, &x, m, k, n),
-                portable,
-                "{kernel:?}"
-            );
-            assert_eq!(
-                run(kernel, &codes, &sm, &x[..k], 1, k, n),
-                one_row,
-                "{kernel:?}"
-            );
+        for format in FORMATS {
+            let (codes, sm, x) = layer(format, m, k, n);
+            let portable = run(Kernel::Portable, format, (&codes, &sm, &x), m, k, n);
+            let one_row = run(Kernel::Portable, format, (&codes, &sm, &x[..k]), 1, k, n);
+            #[cfg(target_arch = "x86_64")]
+            let fused = kernels().into_iter().filter(|k| *k != Kernel::Unfused);
+            #[cfg(not(target_arch = "x86_64"))]
+            let fused = kernels().into_iter();
+            for kernel in fused {
+                let several = run(kernel, format, (&codes, &sm, &x), m, k, n);
+                assert_eq!(several, portable, "{kernel:?}, {format:?}");
+                let one = run(kernel, format, (&codes, &sm, &x[..k]), 1, k, n);
+                assert_eq!(one, one_row, "{kernel:?}, {format:?}");
+            }
         }
     }
 
     #[test]
     fn shapes_that_do_not_fit_are_named() {
-        let e = Shapes::check(&[1, 40], &[3, 1, 16], &[3, 1, 2]).unwrap_err();
+        let q4 = |x: &[i64], c: &[i64], s: &[i64]| Shapes::check(Format::Q4_1, x, c, s);
+        let e = q4(&[1, 40], &[3, 1, 16], &[3, 1, 2]).unwrap_err();
         assert!(e.contains("`x`") && e.contains("multiple of 32"), "{e}");
-        let e = Shapes::check(&[1, 64], &[3, 1, 16], &[3, 2, 2]).unwrap_err();
-        assert!(e.contains("`codes`") && e.contains("[N, 2, 16]"), "{e}");
-        let e = Shapes::check(&[1, 64], &[3, 2, 16], &[3, 1, 2]).unwrap_err();
+        let e = q4(&[1, 64], &[3, 1, 16], &[3, 2, 2]).unwrap_err();
+        assert!(e.contains("`codes`") && e.contains("u8 [N, 2, 16]"), "{e}");
+        let e = q4(&[1, 64], &[3, 2, 16], &[3, 1, 2]).unwrap_err();
         assert!(e.contains("`scale_min`") && e.contains("[3, 2, 2]"), "{e}");
-        let s = Shapes::check(&[2, 5, 64], &[3, 2, 16], &[3, 2, 2]).unwrap();
+        let s = q4(&[2, 5, 64], &[3, 2, 16], &[3, 2, 2]).unwrap();
         assert_eq!((s.m, s.k, s.n), (10, 64, 3));
+
+        let q8 = |x: &[i64], c: &[i64], s: &[i64]| Shapes::check(Format::Q8_0, x, c, s);
+        let e = q8(&[1, 64], &[3, 2, 16], &[3, 2]).unwrap_err();
+        assert!(e.contains("`codes`") && e.contains("i8 [N, 2, 32]"), "{e}");
+        let e = q8(&[1, 64], &[3, 2, 32], &[3, 2, 2]).unwrap_err();
+        assert!(e.contains("`scales`") && e.contains("[3, 2]"), "{e}");
+        let s = q8(&[4, 64], &[5, 2, 32], &[5, 2]).unwrap();
+        assert_eq!((s.m, s.k, s.n), (4, 64, 5));
     }
 
     /// A measurement, run by hand: each kernel this CPU runs on the decoder's layer shapes (one
-    /// token through the gate and up projection and through the down projection, and a 160-token
-    /// prompt), median of 9 timed runs after one warm-up, printed in milliseconds:
-    /// `cargo test --release -p aeronav-core --lib q4_kernel::tests::kernel_times -- --ignored --nocapture`.
+    /// token through the gate and up projection, through the down projection and through the
+    /// Q8_0 output layer; one token through a Q4_1 matrix larger than the caches, 32 gate and up
+    /// projections' worth; and a 160-token prompt), median of 9 timed runs after one warm-up,
+    /// printed in milliseconds:
+    /// `cargo test --release -p aeronav-core --lib gguf_kernels::tests::kernel_times -- --ignored --nocapture`.
     /// The kernels' outputs are held to each other meanwhile.
     #[test]
     #[ignore]
     fn kernel_times() {
-        for (m, k, n) in [(1, 576, 3072), (1, 1536, 576), (160, 576, 768)] {
-            let (codes, sm, x) = layer(m, k, n);
+        for (format, m, k, n) in [
+            (Format::Q4_1, 1, 576, 3072),
+            (Format::Q4_1, 1, 1536, 576),
+            (Format::Q8_0, 1, 576, 49152),
+            (Format::Q4_1, 1, 576, 98304),
+            (Format::Q4_1, 160, 576, 768),
+        ] {
+            let (codes, sm, x) = layer(format, m, k, n);
             let w = Weights {
+                format,
                 codes: &codes,
                 scale_min: &sm,
                 blocks: k / BLOCK,
@@ -715,14 +898,17 @@ mod tests {
                     .collect();
                 times.sort_by(f64::total_cmp);
                 println!(
-                    "M {m}, K {k}, N {n}: {kernel:?} {:.3} ms",
+                    "{format:?}, M {m}, K {k}, N {n}: {kernel:?} {:.3} ms",
                     times[times.len() / 2]
                 );
                 match &first {
                     None => first = Some(y.clone()),
                     Some(want) => {
+                        // Against the largest output: Q8_0's wide codes make the terms of an
+                        // output that cancels to near 0 far larger than it.
+                        let scale = want.iter().fold(1.0f32, |a, w| a.max(w.abs()));
                         for (g, w) in y.iter().zip(want) {
-                            assert!((g - w).abs() <= 1e-4 * (1.0 + w.abs()), "{kernel:?}");
+                            assert!((g - w).abs() <= 1e-5 * scale, "{kernel:?}: {g} against {w}");
                         }
                     }
                 }

@@ -1,15 +1,18 @@
-"""A one-layer bundle for testing aeronav's Q4_1 operator (``ai.aeronav.MatMulQ4_1``) through ONNX Runtime.
+"""A one-layer bundle for testing aeronav's GGUF block operators (``ai.aeronav.MatMulQ4_1`` and
+``ai.aeronav.MatMulQ8_0``) through ONNX Runtime.
 
-    python models/builder/parity/q4_operator.py --out DIR
+    python models/builder/parity/gguf_operators.py --out DIR
 
-Writes, from seeded random Q4_1 blocks (K = 96, N = 40), in the role whose contract is one f32
-tensor in and one out (``projector``: features [1, rows, 96] -> embeddings [1, rows, 40]):
+Writes, from seeded random blocks (K = 96, N = 40), in the role whose contract is one f32 tensor
+in and one out (``projector``: features [1, rows, 96] -> embeddings [1, rows, 40]):
 - the role's graph: one ``MatMulQ4_1`` node, its codes and scales laid out as
   ``smollm.AeronavQ41Linear`` lays out a decoder's;
 - its variant ``bad_scales``: the same node whose ``scale_min`` has one block too few, which the
   operator must refuse by name;
-- ``x.npy`` (3 rows) and ``y.npy``: the product computed in float64 from the blocks' definition
-  w = d * q + m, stored as float32.
+- its variant ``q8_0``: one ``MatMulQ8_0`` node, laid out as ``smollm.AeronavQ80Embedding`` lays
+  out the decoder's output layer, and ``bad_q8_0_scales``: the same with one block of scales too few;
+- ``x.npy`` (3 rows), ``y.npy`` and ``y_q8_0.npy``: the products computed in float64 from the
+  blocks' definitions w = d * q + m and w = d * q, stored as float32.
 """
 
 from __future__ import annotations
@@ -25,18 +28,18 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from builder import manifest as mf  # noqa: E402
 from builder.onnx_graph import GraphBuilder, value_info_spec  # noqa: E402
-from builder.smollm import AeronavQ41Linear  # noqa: E402
+from builder.smollm import AeronavQ41Linear, AeronavQ80Embedding  # noqa: E402
 
 K, N, ROWS = 96, 40, 3
 
 
-def layer_graph(codes: np.ndarray, scale_min: np.ndarray) -> onnx.ModelProto:
-    g = GraphBuilder("q4_linear")
+def layer_graph(operator: str, codes: np.ndarray, scales: np.ndarray) -> onnx.ModelProto:
+    g = GraphBuilder("block_linear")
     g.input("features", "float32", [1, "rows", K])
-    g.op(AeronavQ41Linear.OPERATOR, ["features", g.weight("codes", codes), g.weight("scale_min", scale_min)],
-         name="q4_linear", domain=AeronavQ41Linear.DOMAIN, out="embeddings")
+    g.op(operator, ["features", g.weight("codes", codes), g.weight("scales", scales)],
+         name="block_linear", domain=AeronavQ41Linear.DOMAIN, out="embeddings")
     g.outputs.append(onnx.helper.make_tensor_value_info("embeddings", onnx.TensorProto.FLOAT, [1, "rows", N]))
-    return g.model(extra_opsets={AeronavQ41Linear.DOMAIN: 1}, doc="aeronav Q4_1 operator probe")
+    return g.model(extra_opsets={AeronavQ41Linear.DOMAIN: 1}, doc=f"aeronav {operator} probe")
 
 
 def main() -> int:
@@ -55,13 +58,19 @@ def main() -> int:
     scale_min = np.stack([d, m], axis=-1)
     x = rng.standard_normal((ROWS, K)).astype(np.float32)
     weight = (d[..., None].astype(np.float64) * q + m[..., None]).reshape(N, K)
+    q8 = rng.integers(-128, 128, size=(N, blocks, AeronavQ41Linear.BLOCK), dtype=np.int8)
+    q8_d = rng.uniform(0.001, 0.05, size=(N, blocks)).astype(np.float32)
+    q8_weight = (q8_d[..., None].astype(np.float64) * q8).reshape(N, K)
     np.save(out / "x.npy", x)
     np.save(out / "y.npy", (x.astype(np.float64) @ weight.T).astype(np.float32))
+    np.save(out / "y_q8_0.npy", (x.astype(np.float64) @ q8_weight.T).astype(np.float32))
 
-    manifest = mf.new_manifest("q4-operator", "One aeronav Q4_1 layer; for tests only.", out)
-    for variant, sm in [(None, scale_min), ("bad_scales", scale_min[:, 1:])]:
-        model = layer_graph(codes, np.ascontiguousarray(sm))
-        path = out / f"q4_linear{'_' + variant if variant else ''}.onnx"
+    manifest = mf.new_manifest("gguf-operators", "One aeronav GGUF block layer; for tests only.", out)
+    q4_op, q8_op = AeronavQ41Linear.OPERATOR, AeronavQ80Embedding.OPERATOR
+    for variant, operator, c, sm in [(None, q4_op, codes, scale_min), ("bad_scales", q4_op, codes, scale_min[:, 1:]),
+                                     ("q8_0", q8_op, q8, q8_d), ("bad_q8_0_scales", q8_op, q8, q8_d[:, 1:])]:
+        model = layer_graph(operator, c, np.ascontiguousarray(sm))
+        path = out / f"block_linear{'_' + variant if variant else ''}.onnx"
         onnx.save(model, path)
         mf.add_graph(manifest, "projector", path, [value_info_spec(v) for v in model.graph.input],
                      [value_info_spec(v) for v in model.graph.output], variant=variant, check_graph=False)
