@@ -277,9 +277,10 @@ impl Shapes {
             }
         };
         let blocks = (k / BLOCK) as i64;
-        let (code_bytes, code_type) = match format {
-            Format::Q4_1 => (format.code_bytes(), "u8"),
-            Format::Q8_0 => (format.code_bytes(), "i8"),
+        let code_bytes = format.code_bytes();
+        let code_type = match format {
+            Format::Q4_1 => "u8",
+            Format::Q8_0 => "i8",
         };
         let n = match codes {
             [n, b, bytes] if *n > 0 && *b == blocks && *bytes == code_bytes as i64 => *n,
@@ -290,11 +291,12 @@ impl Shapes {
                 ))
             }
         };
-        let (want, name): (&[i64], _) = match format {
-            Format::Q4_1 => (&[n, blocks, 2], format.scales_name()),
-            Format::Q8_0 => (&[n, blocks], format.scales_name()),
+        let want: &[i64] = match format {
+            Format::Q4_1 => &[n, blocks, 2],
+            Format::Q8_0 => &[n, blocks],
         };
         if scales != want {
+            let name = format.scales_name();
             return Err(format!("`{name}` is {scales:?}: expected f32 {want:?}"));
         }
         let m = x[..x.len() - 1].iter().product::<i64>() as usize;
