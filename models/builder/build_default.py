@@ -433,7 +433,9 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
     gen = reports["decoder"]["generation"]
     mf.set_generation(m, chat_template=gen["chat_template"], bos_token_id=gen["bos_token_id"],
                       eos_token_ids=gen["eos_token_ids"], context_length=gen["context_length"],
-                      question_prompt=QUESTION_PROMPT, question_prefix=QUESTION_PREFIX)
+                      question_prompt=QUESTION_PROMPT, question_prefix=QUESTION_PREFIX,
+                      # Every decoder variant's attention is one GroupQueryAttention per layer.
+                      cache_in_place=b.decoder_attention == "fused")
     report_path = out / "build_report.json"
     report = {
         "builder_source_sha256": b.source_hash,

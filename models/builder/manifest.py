@@ -208,8 +208,13 @@ def add_tokenizer(manifest: dict, name: str, path: Path, max_length: int | None 
 
 def set_generation(manifest: dict, *, chat_template: str | None, bos_token_id: int | None, eos_token_ids: list[int],
                    context_length: int | None, question_prompt: str | None,
-                   question_prefix: str | None = None) -> dict:
+                   question_prefix: str | None = None, cache_in_place: bool = False) -> dict:
+    """The bundle's ``generation`` entry. ``cache_in_place`` says that every decoder graph of the
+    bundle writes a token's key and value into its ``past`` buffer when ``present`` is bound to it
+    (``com.microsoft.GroupQueryAttention`` does; a ``Concat`` does not)."""
     generation = {"eos_token_ids": [int(t) for t in eos_token_ids]}
+    if cache_in_place:
+        generation["cache_in_place"] = True
     if chat_template is not None:
         generation["chat_template"] = chat_template
     if bos_token_id is not None:

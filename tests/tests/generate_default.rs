@@ -199,3 +199,42 @@ fn follow_up_reuses_the_prefix(generator: &Generator) {
         0
     );
 }
+
+/// Decoding with the cache in place (the default manifest's `generation.cache_in_place`: one
+/// buffer per layer and part bound as both `past` and `present`) against the same generation
+/// passing each `present` in as the next `past`, for every decoder of the bundle: the same greedy
+/// tokens and the same seeded samples, whose draws follow the logits' bits.
+#[test]
+fn decoding_with_the_cache_in_place_gives_the_copied_caches_tokens() {
+    for variant in [BASE_VARIANT, "q4", "q4_aeronav"] {
+        let generator = generator_of(Some(variant));
+        assert!(generator.spec().cache_in_place, "{variant}");
+        let prompt = generator
+            .chat_prompt(&[ChatMessage::new(
+                "user",
+                "Describe a flight over a city with a river and a park.",
+            )])
+            .unwrap();
+        let sampled = Sampling::TopKTopP {
+            temperature: 0.9,
+            top_k: 40,
+            top_p: 0.95,
+            seed: 7,
+        };
+        for sampling in [Sampling::Greedy, sampled] {
+            let params = GenerateParams {
+                max_tokens: 24,
+                sampling,
+                reuse_prompt: false,
+            };
+            generator.set_cache_in_place(true);
+            let in_place = generator.generate(&prompt, &params).unwrap();
+            generator.set_cache_in_place(false);
+            let copied = generator.generate(&prompt, &params).unwrap();
+            let label = format!("{variant}, {sampling:?}");
+            assert!(in_place.tokens.len() > 1, "{label}: {:?}", in_place.tokens);
+            assert!(in_place.cache_in_place && !copied.cache_in_place, "{label}");
+            assert_eq!(in_place.tokens, copied.tokens, "{label}");
+        }
+    }
+}

@@ -84,13 +84,14 @@ pub fn run(
             f64::NAN
         };
         eprintln!(
-            "prompt {} tokens (truncated {}), generated {} ({:?}); prefill {:.1} ms, decode {:.1} ms/token",
+            "prompt {} tokens (truncated {}), generated {} ({:?}); prefill {:.1} ms, decode {:.1} ms/token{}",
             out.prompt_tokens,
             out.truncated_tokens,
             out.tokens.len(),
             out.stop_reason,
             out.prefill_ms,
-            per_token
+            per_token,
+            if out.cache_in_place { ", cache in place" } else { "" }
         );
     }
     Ok(ExitCode::SUCCESS)

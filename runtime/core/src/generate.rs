@@ -1,16 +1,23 @@
 //! Text generation with the bundle's decoder: tokenize, prefill the prompt once, then decode token by
-//! token feeding each step's key/value cache back in (the values stay inside ONNX Runtime; nothing is
-//! copied between steps). Greedy or seeded top-k / top-p sampling, stop tokens, a token budget, and
-//! the chat template shipped in the bundle. On request the key/value cache of the last prompt is
-//! kept, so that a prompt starting with the same tokens (the next question of an episode repeats the
+//! token. Greedy or seeded top-k / top-p sampling, stop tokens, a token budget, and the chat
+//! template shipped in the bundle. On request the key/value cache of the last prompt is kept, so
+//! that a prompt starting with the same tokens (the next question of an episode repeats the
 //! template, the instruction and the dialogue so far) only prefills what is new.
+//!
+//! While decoding, the key/value cache stays in place: one buffer per layer and part, as long as the
+//! generation can need, bound (an ONNX Runtime IoBinding) as both the layer's `past` input and its
+//! `present` output. `com.microsoft.GroupQueryAttention` then sees one buffer and writes only the new
+//! token's key and value, where a `present` of its own would be a copy of the whole cache for every
+//! layer and token. The manifest says whether its decoders do that (`generation.cache_in_place`);
+//! without it, each `present` is passed in as the next token's `past`.
 
 use std::borrow::Cow;
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Instant;
 
-use ort::session::SessionInputValue;
+use ort::session::{IoBinding, SessionInputValue};
 use ort::value::{DynValue, Tensor as OrtTensor};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -75,6 +82,9 @@ pub struct Generation {
     pub reused_prompt_tokens: usize,
     pub prefill_ms: f64,
     pub decode_ms: f64,
+    /// Whether the decoded tokens ran with the key/value cache in place (see the module's doc);
+    /// false when it was off or nothing was decoded after the prompt.
+    pub cache_in_place: bool,
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -104,6 +114,9 @@ pub struct Generator {
     has_position_ids: bool,
     stop_ids: Vec<u32>,
     prompt_cache: Mutex<Option<PromptCache>>,
+    /// Whether decoding binds the cache in place: the manifest's `generation.cache_in_place`
+    /// until [`Generator::set_cache_in_place`] changes it.
+    cache_in_place: AtomicBool,
 }
 
 /// The keys and values of the last prompt after its prefill: per layer, key then value, each
@@ -155,6 +168,7 @@ impl Generator {
                 context_length: None,
                 question_prompt: None,
                 question_prefix: None,
+                cache_in_place: false,
             });
         let layers = graph
             .spec
@@ -193,6 +207,7 @@ impl Generator {
                 }
             }
         }
+        let cache_in_place = AtomicBool::new(spec.cache_in_place);
         Ok(Generator {
             has_position_ids: graph.spec.inputs.iter().any(|t| t.name == "position_ids"),
             graph,
@@ -204,6 +219,7 @@ impl Generator {
             head_dim,
             stop_ids,
             prompt_cache: Mutex::new(None),
+            cache_in_place,
         })
     }
 
@@ -318,7 +334,7 @@ impl Generator {
             _ => self.empty_past()?,
         };
         let input: Vec<i64> = prompt[reused..].iter().map(|&t| t as i64).collect();
-        let (mut logits, mut past) = self.step(&mut session, &input, reused, past)?;
+        let (mut logits, past) = self.step(&mut session, &input, reused, past)?;
         if params.reuse_prompt {
             *cache = Some(PromptCache {
                 ids: prompt.to_vec(),
@@ -331,6 +347,9 @@ impl Generator {
         let mut tokens = Vec::new();
         let mut stop_reason = StopReason::MaxTokens;
         let mut position = prompt.len();
+        // The cache in place, bound before the first decoded token from the prompt's `present`.
+        let mut bound: Option<IoBinding> = None;
+        let mut past = Some(past);
         while tokens.len() < budget {
             let next = pick(&logits, params.sampling, rng.as_mut());
             if self.stop_ids.contains(&next) {
@@ -345,9 +364,22 @@ impl Generator {
                 stop_reason = StopReason::ContextFull;
                 break;
             }
-            let (l, presents) = self.step(&mut session, &[next as i64], position, past)?;
-            logits = l;
-            past = presents;
+            if bound.is_none() && self.cache_in_place.load(Ordering::Relaxed) {
+                if let Some(p) = past.take() {
+                    bound =
+                        Some(self.bind_cache(&mut session, &p, position, prompt.len() + budget)?);
+                }
+            }
+            logits = match (bound.as_mut(), past.take()) {
+                (Some(binding), _) => self.bound_step(&mut session, binding, next, position)?,
+                (None, p) => {
+                    // Without the binding, `past` is the last call's `present`, always there.
+                    let p = p.unwrap_or_default();
+                    let (l, presents) = self.step(&mut session, &[next as i64], position, p)?;
+                    past = Some(presents);
+                    l
+                }
+            };
             position += 1;
         }
         let decode_ms = t1.elapsed().as_secs_f64() * 1e3;
@@ -360,7 +392,115 @@ impl Generator {
             reused_prompt_tokens: reused,
             prefill_ms,
             decode_ms,
+            cache_in_place: bound.is_some(),
         })
+    }
+
+    /// Turns the decoded tokens' cache in place on or off for this generator's later calls (on by
+    /// default; see the module's doc). Both give the same tokens; off is for comparing them.
+    pub fn set_cache_in_place(&self, on: bool) {
+        self.cache_in_place.store(on, Ordering::Relaxed);
+    }
+
+    /// A binding for decoding with the cache in place: per layer and part, a buffer of `capacity`
+    /// positions that starts with `past`'s `len` ones (zeros after them), bound as both
+    /// `past_key_values.*` and `present.*`; `logits` into memory of ONNX Runtime's for each call.
+    fn bind_cache(
+        &self,
+        session: &mut ort::session::Session,
+        past: &[DynValue],
+        len: usize,
+        capacity: usize,
+    ) -> Result<IoBinding> {
+        let (heads, dim) = (self.kv_heads, self.head_dim);
+        let mut binding = session.create_binding().map_err(|e| self.ort_err(e))?;
+        for (i, value) in past.iter().enumerate() {
+            let (shape, data) = value
+                .try_extract_tensor::<f32>()
+                .map_err(|e| self.ort_err(e))?;
+            let expected = [1, heads as i64, len as i64, dim as i64];
+            if shape[..] != expected {
+                return Err(Error::Ort {
+                    context: format!("decoder ({})", self.graph.path.display()),
+                    message: format!(
+                        "a `present` value has shape {:?}, expected {expected:?}",
+                        &shape[..]
+                    ),
+                });
+            }
+            let mut buffer = OrtTensor::<f32>::new(session.allocator(), [1, heads, capacity, dim])
+                .map_err(|e| self.ort_err(e))?;
+            let (_, cache) = buffer.extract_tensor_mut();
+            for (h, rows) in cache.chunks_exact_mut(capacity * dim).enumerate() {
+                rows[..len * dim].copy_from_slice(&data[h * len * dim..(h + 1) * len * dim]);
+                rows[len * dim..].fill(0.0);
+            }
+            let (layer, part) = (i / 2, if i % 2 == 0 { "key" } else { "value" });
+            binding
+                .bind_input(format!("past_key_values.{layer}.{part}"), &buffer)
+                .and_then(|()| binding.bind_output(format!("present.{layer}.{part}"), buffer))
+                .map_err(|e| self.ort_err(e))?;
+        }
+        let memory = session.allocator().memory_info().clone();
+        binding
+            .bind_output_to_device("logits", &memory)
+            .map_err(|e| self.ort_err(e))?;
+        Ok(binding)
+    }
+
+    /// One decoded token through the bound cache: token `id` at `position`; its logits.
+    fn bound_step(
+        &self,
+        session: &mut ort::session::Session,
+        binding: &mut IoBinding,
+        id: u32,
+        position: usize,
+    ) -> Result<Vec<f32>> {
+        let tensor = |shape: [usize; 2], v: Vec<i64>| {
+            OrtTensor::from_array((shape, v)).map_err(|e| self.ort_err(e))
+        };
+        let total = position + 1;
+        let mut inputs = vec![
+            ("input_ids", tensor([1, 1], vec![id as i64])?),
+            ("attention_mask", tensor([1, total], vec![1; total])?),
+        ];
+        if self.has_position_ids {
+            inputs.push(("position_ids", tensor([1, 1], vec![position as i64])?));
+        }
+        for (name, value) in &inputs {
+            binding
+                .bind_input(*name, value)
+                .map_err(|e| self.ort_err(e))?;
+        }
+        let outputs = session.run_binding(binding).map_err(|e| {
+            Error::ort(
+                format!(
+                    "running the decoder ({}) with its cache in place, as the manifest's \
+                     `generation.cache_in_place` says it can",
+                    self.graph.path.display()
+                ),
+                e,
+            )
+        })?;
+        let logits = outputs
+            .get("logits")
+            .ok_or_else(|| Error::Ort {
+                context: "decoder".into(),
+                message: "no `logits` output".into(),
+            })?
+            .try_extract_tensor::<f32>()
+            .map_err(|e| self.ort_err(e))?;
+        let vocab = *logits.0.last().unwrap_or(&0) as usize;
+        if vocab == 0 || logits.1.len() != vocab {
+            return Err(Error::Ort {
+                context: format!("decoder ({})", self.graph.path.display()),
+                message: format!(
+                    "`logits` has shape {:?}, expected [1, 1, vocab]",
+                    &logits.0[..]
+                ),
+            });
+        }
+        Ok(logits.1.to_vec())
     }
 
     fn ort_err(&self, e: ort::Error) -> Error {

@@ -176,6 +176,13 @@ pub struct GenerationSpec {
     /// continues them, so a small model writes a question instead of echoing the transcript.
     #[serde(default)]
     pub question_prefix: Option<String>,
+    /// Every decoder graph of the bundle writes a token's key and value into its `past` buffer
+    /// when `present` is bound to the same memory (`com.microsoft.GroupQueryAttention` does), so
+    /// decoding keeps one cache in place instead of a new `present` per token
+    /// (`aeronav_core::generate`). A decoder whose `present` is its own tensor (a `Concat`) must
+    /// leave this false, the default.
+    #[serde(default)]
+    pub cache_in_place: bool,
 }
 
 impl Manifest {
