@@ -1,14 +1,15 @@
-"""Decoding with the attention's cache kept in place, against decoding as aeronav does, on a decoder
-graph that plain onnxruntime runs (the default bundle's fp32 `decoder.onnx` or `decoder_q4.onnx`).
+"""Decoding with the attention's cache kept in place, against passing each `present` on as the next
+`past`, on a decoder graph that plain onnxruntime runs (the default bundle's fp32 `decoder.onnx` or
+`decoder_q4.onnx`): the measurement behind aeronav's `generation.cache_in_place` (session 16).
 
     $CACHE/venv/bin/python bench/python/kv_share_probe.py [--graph models/default/decoder.onnx]
         [--prompt-tokens 150] [--tokens 40] [--rounds 5]
 
-As aeronav decodes today, every token passes the last `present` keys and values back as `past`, and
-`GroupQueryAttention` copies each layer's whole cache into its new `present`. Here the same greedy
-decoding also runs with one buffer per layer and part, as long as the context needs, bound through
-an IoBinding as both `past` and `present`: the operator then sees the same memory and writes only
-the new token's key and value. Prints, per round, ms per token of each way (after the same
+Passed on, every token's `present` comes back as `past`, and `GroupQueryAttention` copies each
+layer's whole cache into its new `present`. Kept in place, the same greedy decoding runs with one
+buffer per layer and part, as long as the context needs, bound through an IoBinding as both `past`
+and `present`: the operator then sees the same memory and writes only the new token's key and
+value. Prints, per round, ms per token of each way (after the same
 prefill) and whether they decoded the same tokens.
 """
 
