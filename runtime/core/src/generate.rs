@@ -415,19 +415,7 @@ impl Generator {
         let (heads, dim) = (self.kv_heads, self.head_dim);
         let mut binding = session.create_binding().map_err(|e| self.ort_err(e))?;
         for (i, value) in past.iter().enumerate() {
-            let (shape, data) = value
-                .try_extract_tensor::<f32>()
-                .map_err(|e| self.ort_err(e))?;
-            let expected = [1, heads as i64, len as i64, dim as i64];
-            if shape[..] != expected {
-                return Err(Error::Ort {
-                    context: format!("decoder ({})", self.graph.path.display()),
-                    message: format!(
-                        "a `present` value has shape {:?}, expected {expected:?}",
-                        &shape[..]
-                    ),
-                });
-            }
+            let data = self.present_data(value, len)?;
             let mut buffer = OrtTensor::<f32>::new(session.allocator(), [1, heads, capacity, dim])
                 .map_err(|e| self.ort_err(e))?;
             let (_, cache) = buffer.extract_tensor_mut();
@@ -435,10 +423,9 @@ impl Generator {
                 rows[..len * dim].copy_from_slice(&data[h * len * dim..(h + 1) * len * dim]);
                 rows[len * dim..].fill(0.0);
             }
-            let (layer, part) = (i / 2, if i % 2 == 0 { "key" } else { "value" });
             binding
-                .bind_input(format!("past_key_values.{layer}.{part}"), &buffer)
-                .and_then(|()| binding.bind_output(format!("present.{layer}.{part}"), buffer))
+                .bind_input(kv_name("past_key_values", i), &buffer)
+                .and_then(|()| binding.bind_output(kv_name("present", i), buffer))
                 .map_err(|e| self.ort_err(e))?;
         }
         let memory = session.allocator().memory_info().clone();
@@ -482,6 +469,11 @@ impl Generator {
                 e,
             )
         })?;
+        self.last_logits(&outputs, 1)
+    }
+
+    /// The logits of the last of `n` input positions, from a decoder call's outputs.
+    fn last_logits(&self, outputs: &ort::session::SessionOutputs, n: usize) -> Result<Vec<f32>> {
         let logits = outputs
             .get("logits")
             .ok_or_else(|| Error::Ort {
@@ -490,17 +482,19 @@ impl Generator {
             })?
             .try_extract_tensor::<f32>()
             .map_err(|e| self.ort_err(e))?;
+        // [batch, seq, vocab] or, for a graph that computes only the last position's, [batch, 1, vocab].
         let vocab = *logits.0.last().unwrap_or(&0) as usize;
-        if vocab == 0 || logits.1.len() != vocab {
+        let rows = logits.1.len().checked_div(vocab).unwrap_or(0);
+        if rows == 0 || rows > n {
             return Err(Error::Ort {
                 context: format!("decoder ({})", self.graph.path.display()),
                 message: format!(
-                    "`logits` has shape {:?}, expected [1, 1, vocab]",
+                    "`logits` has shape {:?}, expected [1, {n} or 1, vocab]",
                     &logits.0[..]
                 ),
             });
         }
-        Ok(logits.1.to_vec())
+        Ok(logits.1[(rows - 1) * vocab..rows * vocab].to_vec())
     }
 
     fn ort_err(&self, e: ort::Error) -> Error {
@@ -545,23 +539,28 @@ impl Generator {
     /// A copy of the decoder's `present` values after `len` positions, checked against the
     /// cache's layout.
     fn copy_kv(&self, present: &[DynValue], len: usize) -> Result<Vec<Vec<f32>>> {
-        let expected = [1, self.kv_heads as i64, len as i64, self.head_dim as i64];
         present
             .iter()
-            .map(|v| {
-                let (shape, data) = v.try_extract_tensor::<f32>().map_err(|e| self.ort_err(e))?;
-                if shape[..] != expected {
-                    return Err(Error::Ort {
-                        context: format!("decoder ({})", self.graph.path.display()),
-                        message: format!(
-                            "a `present` value has shape {:?}, expected {expected:?}",
-                            &shape[..]
-                        ),
-                    });
-                }
-                Ok(data.to_vec())
-            })
+            .map(|v| self.present_data(v, len).map(<[f32]>::to_vec))
             .collect()
+    }
+
+    /// A `present` value's floats, `[1, kv_heads, len, head_dim]`, checked against that shape.
+    fn present_data<'v>(&self, value: &'v DynValue, len: usize) -> Result<&'v [f32]> {
+        let expected = [1, self.kv_heads as i64, len as i64, self.head_dim as i64];
+        let (shape, data) = value
+            .try_extract_tensor::<f32>()
+            .map_err(|e| self.ort_err(e))?;
+        if shape[..] != expected {
+            return Err(Error::Ort {
+                context: format!("decoder ({})", self.graph.path.display()),
+                message: format!(
+                    "a `present` value has shape {:?}, expected {expected:?}",
+                    &shape[..]
+                ),
+            });
+        }
+        Ok(data)
     }
 
     /// One decoder call over `ids` at positions `start..`, with `past` (key, value per layer).
@@ -591,42 +590,13 @@ impl Generator {
             ));
         }
         for (i, value) in past.into_iter().enumerate() {
-            let name = format!(
-                "past_key_values.{}.{}",
-                i / 2,
-                if i % 2 == 0 { "key" } else { "value" }
-            );
-            inputs.push((name.into(), value.into()));
+            inputs.push((kv_name("past_key_values", i).into(), value.into()));
         }
         let mut outputs = session.run(inputs).map_err(|e| self.ort_err(e))?;
-        let logits = outputs
-            .get("logits")
-            .ok_or_else(|| Error::Ort {
-                context: "decoder".into(),
-                message: "no `logits` output".into(),
-            })?
-            .try_extract_tensor::<f32>()
-            .map_err(|e| self.ort_err(e))?;
-        // [batch, seq, vocab] or, for a graph that computes only the last position's, [batch, 1, vocab].
-        let vocab = *logits.0.last().unwrap_or(&0) as usize;
-        let rows = logits.1.len().checked_div(vocab).unwrap_or(0);
-        if rows == 0 || rows > n {
-            return Err(Error::Ort {
-                context: format!("decoder ({})", self.graph.path.display()),
-                message: format!(
-                    "`logits` has shape {:?}, expected [1, {n} or 1, vocab]",
-                    &logits.0[..]
-                ),
-            });
-        }
-        let last = logits.1[(rows - 1) * vocab..rows * vocab].to_vec();
+        let last = self.last_logits(&outputs, n)?;
         let mut presents = Vec::with_capacity(2 * self.layers);
         for i in 0..2 * self.layers {
-            let name = format!(
-                "present.{}.{}",
-                i / 2,
-                if i % 2 == 0 { "key" } else { "value" }
-            );
+            let name = kv_name("present", i);
             presents.push(outputs.remove(&name).ok_or_else(|| Error::Ort {
                 context: "decoder".into(),
                 message: format!("no `{name}` output"),
@@ -634,6 +604,13 @@ impl Generator {
         }
         Ok((last, presents))
     }
+}
+
+/// The name of the `i`-th cache value of a decoder's inputs or outputs: layer `i / 2`, the key for
+/// even `i` and the value for odd.
+fn kv_name(prefix: &str, i: usize) -> String {
+    let part = if i.is_multiple_of(2) { "key" } else { "value" };
+    format!("{prefix}.{}.{part}", i / 2)
 }
 
 fn argmax(v: &[f32]) -> u32 {
