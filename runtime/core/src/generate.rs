@@ -396,8 +396,10 @@ impl Generator {
         })
     }
 
-    /// Turns the decoded tokens' cache in place on or off for this generator's later calls (on by
-    /// default; see the module's doc). Both give the same tokens; off is for comparing them.
+    /// Turns the decoded tokens' cache in place on or off for this generator's later calls (the
+    /// manifest's `generation.cache_in_place` until then; see the module's doc). Both ways give
+    /// the same tokens; off is for comparing them. On for a decoder that cannot take it, the first
+    /// decoded token fails with ONNX Runtime's error, which names the manifest's field.
     pub fn set_cache_in_place(&self, on: bool) {
         self.cache_in_place.store(on, Ordering::Relaxed);
     }
