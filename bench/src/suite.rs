@@ -33,8 +33,9 @@ use crate::stats::{median, ratio, StepSummary, StepTiming};
 pub const HISTORY_POINTS: [usize; 4] = [1, 10, 50, 100];
 /// The bundle's 4-bit decoder variants the benchmark measures when they are there: `q4` on ONNX
 /// Runtime's `MatMulNBits`, `q4_aeronav` on aeronav's Q4_1 and Q8_0 operators
-/// (`aeronav_core::gguf_kernels`).
-pub const FOUR_BIT_DECODERS: [&str; 2] = ["q4", "q4_aeronav"];
+/// (`aeronav_core::gguf_kernels`), and `q4_aeronav_q8`, the same with its layers' inputs in Q8_1
+/// blocks.
+pub const FOUR_BIT_DECODERS: [&str; 3] = ["q4", "q4_aeronav", "q4_aeronav_q8"];
 
 pub struct SuiteOptions {
     pub bundle: PathBuf,

@@ -289,20 +289,28 @@ def build_decoder_q4(b: Builder) -> dict:
 
 def build_decoder_q4_aeronav(b: Builder) -> dict:
     """The 4-bit decoder on aeronav's own operators for the GGUF's blocks: Q4_1 for the layers,
-    Q8_0 for the tied token embedding (the input rows and the output layer). Plain onnxruntime
+    Q8_0 for the tied token embedding (the input rows and the output layer); and its q8 variant, whose
+    layers round their inputs to Q8_1 blocks. Plain onnxruntime
     cannot run it, so the build checks what it can without the kernels: every layer's packed codes,
     scales and minimums, and the embedding's codes and scales, give back the GGUF's dequantised
     weights exactly. The France check runs in aeronav's tests
     (tests/tests/generate_default.rs)."""
     import gguf
+    import onnx
 
     from builder import smollm
 
     reader = gguf.GGUFReader(str(b.member(sources.SMOLLM2)))
     model, _ = smollm.build_decoder(reader, quantised=True, attention=b.decoder_attention, q4_kernel="aeronav")
     layers = smollm.check_aeronav_q4_weights(model, reader)
-    smollm.save_with_external_data(model, b.out / "decoder_q4_aeronav.onnx", "decoder_q4_aeronav.onnx.data")
-    return {"q4_1_and_q8_0_layers_checked": layers}
+    path = b.out / "decoder_q4_aeronav.onnx"
+    smollm.save_with_external_data(model, path, "decoder_q4_aeronav.onnx.data")
+    # The q8 variant is the same graph with its layers' inputs in Q8_1 blocks, reading the same
+    # data file: faster per token, and it changes some next-token choices (models/BUILDER.md).
+    q8 = onnx.load(str(path), load_external_data=False)
+    q8_layers = smollm.set_q4_activations(q8, "q8_1")
+    onnx.save_model(q8, str(b.out / "decoder_q4_aeronav_q8.onnx"))
+    return {"q4_1_and_q8_0_layers_checked": layers, "q8_1_activation_layers": q8_layers}
 
 
 # The navigator's trainable graphs. Until trained weights are committed in models/trained/ (copied in
@@ -374,7 +382,8 @@ STEPS = [
     Step("text_encoder", [sources.MINILM_INT8, sources.MINILM_FP32], ["text_encoder.onnx", "text_tokenizer.json"], build_text),
     Step("decoder", [sources.SMOLLM2], ["decoder.onnx", "decoder.onnx.data", "decoder_tokenizer.json"], build_decoder),
     Step("decoder_q4", [sources.SMOLLM2], ["decoder_q4.onnx", "decoder_q4.onnx.data"], build_decoder_q4),
-    Step("decoder_q4_aeronav", [sources.SMOLLM2], ["decoder_q4_aeronav.onnx", "decoder_q4_aeronav.onnx.data"],
+    Step("decoder_q4_aeronav", [sources.SMOLLM2],
+         ["decoder_q4_aeronav.onnx", "decoder_q4_aeronav.onnx.data", "decoder_q4_aeronav_q8.onnx"],
          build_decoder_q4_aeronav),
     Step("navigator", [], [f"{role}.onnx" for role in NAVIGATOR_ROLES] + ["projector_dinov2.onnx"], build_navigator,
          inputs=lambda: [BUILDER_DIR / "trainable.py", *sorted(TRAINED_DIR.glob("*.onnx")),
@@ -419,6 +428,7 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
         # (bench/README.md, "Session 15"). The fp32 graph stays `graphs.decoder`, the one plain
         # onnxruntime runs; a caller picks it with the variant name `base`.
         mf.select_variant(m, "decoder", "q4_aeronav")
+        mf.add_graph(m, "decoder", out / "decoder_q4_aeronav_q8.onnx", dec_in, dec_out, variant="q4_aeronav_q8")
     for role in NAVIGATOR_ROLES:
         mf.add_graph(m, role, out / f"{role}.onnx", *_graph_io(out / f"{role}.onnx"))
     mf.add_graph(m, "projector", out / "projector_dinov2.onnx", *_graph_io(out / "projector_dinov2.onnx"),

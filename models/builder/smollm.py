@@ -289,6 +289,40 @@ class AeronavQ41Linear:
                          name=name, domain=self.DOMAIN)
 
 
+def q8_1_round_trip(x: np.ndarray) -> np.ndarray:
+    """What ``MatMulQ4_1`` with ``activations="q8_1"`` multiplies instead of ``x`` (float32, last
+    axis a multiple of 32): per block of 32, d = amax / 127 and x' = d * rint(x * (127 / amax)),
+    ties to even, in float32; a block of zeros stays zero."""
+    blocks = x.astype(np.float32).reshape(*x.shape[:-1], -1, Q4_BLOCK)
+    amax = np.abs(blocks).max(axis=-1, keepdims=True)
+    safe = np.where(amax > 0, amax, np.float32(1))
+    codes = np.clip(np.rint(blocks * (np.float32(127) / safe)), -127, 127)
+    rounded = np.where(amax > 0, (amax / np.float32(127)) * codes, np.float32(0))
+    return rounded.astype(np.float32).reshape(x.shape)
+
+
+def set_q4_activations(model: onnx.ModelProto, activations: str) -> int:
+    """Sets the ``activations`` attribute of every ``MatMulQ4_1`` node (``"f32"`` removes it): with
+    ``"q8_1"`` the kernel rounds each block of 32 inputs to 8-bit codes first (``q8_1_round_trip``),
+    llama.cpp's pairing for Q4_1, so that one token's products are integer dot products. Returns
+    how many nodes it set."""
+    if activations not in Q4_ACTIVATIONS:
+        raise DecoderBuildError(f"activations {activations!r}: expected one of {Q4_ACTIVATIONS}")
+    count = 0
+    for node in model.graph.node:
+        if node.op_type != AeronavQ41Linear.OPERATOR or node.domain != AeronavQ41Linear.DOMAIN:
+            continue
+        kept = [a for a in node.attribute if a.name != "activations"]
+        del node.attribute[:]
+        node.attribute.extend(kept)
+        if activations != "f32":
+            node.attribute.append(onnx.helper.make_attribute("activations", activations))
+        count += 1
+    if count == 0:
+        raise DecoderBuildError(f"no {AeronavQ41Linear.OPERATOR} node to set activations on")
+    return count
+
+
 def stacked_linear(linear, x: str, name: str, parts: list[tuple[np.ndarray, tuple | None]]) -> str:
     """Linear layers that read the same `x` as one layer over their rows stacked along N: each output
     column is the same dot product, and one kernel call (with one block-offset correction) replaces
@@ -332,6 +366,7 @@ def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
 
 ATTENTION_KINDS = ("fused", "ops")
 Q4_KERNELS = ("matmulnbits", "aeronav")
+Q4_ACTIVATIONS = ("f32", "q8_1")
 
 
 def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_points: str = "uint8",

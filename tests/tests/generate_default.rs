@@ -42,7 +42,7 @@ fn generator_of(variant: Option<&str>) -> Generator {
 
 #[test]
 fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
-    greedy_matches_the_numpy_reference(&fp32_generator());
+    greedy_matches_the_numpy_reference(&fp32_generator(), "f32");
 }
 
 /// The 4-bit graph on aeronav's own Q4_1 and Q8_0 operators (`aeronav_core::gguf_kernels`, run by ONNX
@@ -51,16 +51,28 @@ fn greedy_chat_answers_paris_and_matches_the_numpy_reference_token_for_token() {
 /// its France check.
 #[test]
 fn the_q4_aeronav_decoder_matches_the_numpy_reference_token_for_token() {
-    greedy_matches_the_numpy_reference(&generator_of(Some("q4_aeronav")));
+    greedy_matches_the_numpy_reference(&generator_of(Some("q4_aeronav")), "f32");
 }
 
-/// Its prompt path (several rows per product) continued from a cache, against a full prefill.
+/// The same graph with its layers' inputs rounded to Q8_1 blocks (`activations = "q8_1"`) decodes
+/// what the numpy forward with the same rounding decodes. Not its France check: that rounding
+/// moves the first answer token's two best logits past each other, and the answer starts
+/// "L'Étoile" (models/BUILDER.md, "q4_aeronav variant").
+#[test]
+fn the_q4_aeronav_q8_decoder_matches_the_numpy_reference_with_its_rounding() {
+    greedy_matches_the_numpy_reference(&generator_of(Some("q4_aeronav_q8")), "q8_1");
+}
+
+/// Its prompt path (several rows per product) continued from a cache, against a full prefill,
+/// with either kind of activations.
 #[test]
 fn the_q4_aeronav_decoder_reuses_a_prompt_prefix_like_the_fp32_one() {
     follow_up_reuses_the_prefix(&generator_of(Some("q4_aeronav")));
+    follow_up_reuses_the_prefix(&generator_of(Some("q4_aeronav_q8")));
 }
 
-fn greedy_matches_the_numpy_reference(generator: &Generator) {
+/// `q4_activations`: how the reference treats the Q4_1 layers' inputs (its `--q4-activations`).
+fn greedy_matches_the_numpy_reference(generator: &Generator, q4_activations: &str) {
     let params = GenerateParams {
         max_tokens: 12,
         sampling: Sampling::Greedy,
@@ -89,6 +101,8 @@ fn greedy_matches_the_numpy_reference(generator: &Generator) {
             text,
             "--max-new",
             "12",
+            "--q4-activations",
+            q4_activations,
         ];
         if chat {
             args.push("--chat");
@@ -110,7 +124,7 @@ fn greedy_matches_the_numpy_reference(generator: &Generator) {
             "prompt {text:?}: runtime {:?}",
             ours.text
         );
-        if chat {
+        if chat && q4_activations == "f32" {
             assert!(ours.text.contains("Paris"), "{}", ours.text);
         }
     }
@@ -206,7 +220,7 @@ fn follow_up_reuses_the_prefix(generator: &Generator) {
 /// tokens and the same seeded samples, whose draws follow the logits' bits.
 #[test]
 fn decoding_with_the_cache_in_place_gives_the_copied_caches_tokens() {
-    for variant in [BASE_VARIANT, "q4", "q4_aeronav"] {
+    for variant in [BASE_VARIANT, "q4", "q4_aeronav", "q4_aeronav_q8"] {
         let generator = generator_of(Some(variant));
         assert!(generator.spec().cache_in_place, "{variant}");
         let prompt = generator

@@ -78,6 +78,7 @@ fn the_operators_compute_their_blocks_and_name_the_input_that_does_not_fit() {
     let dir = probe_bundle();
     assert_products(dir.path(), None, "y.npy");
     assert_products(dir.path(), Some("q8_0"), "y_q8_0.npy");
+    assert_products(dir.path(), Some("q8_1"), "y_q8_1.npy");
 
     let message = run_error(dir.path(), "bad_scales");
     assert!(
@@ -87,6 +88,28 @@ fn the_operators_compute_their_blocks_and_name_the_input_that_does_not_fit() {
     let message = run_error(dir.path(), "bad_q8_0_scales");
     assert!(
         message.contains("MatMulQ8_0") && message.contains("`scales` is [40, 2]"),
+        "{message}"
+    );
+}
+
+/// An `activations` attribute the operator does not know fails the graph's loading, naming the
+/// attribute and the values it takes.
+#[test]
+fn an_unknown_activations_attribute_is_refused_by_name() {
+    let dir = probe_bundle();
+    let options = LoadOptions {
+        graph_cache: GraphCache::Off,
+        variants: [("projector".to_string(), "bad_activations".to_string())].into(),
+        ..LoadOptions::default()
+    };
+    let message = match Bundle::open(dir.path()).unwrap().load(&options) {
+        Ok(_) => panic!("the graph with activations = \"int8\" loaded"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        message.contains("MatMulQ4_1")
+            && message.contains("`activations` is \"int8\"")
+            && message.contains("\"q8_1\""),
         "{message}"
     );
 }

@@ -10,9 +10,10 @@ use aeronav_core::{Tensor, TensorData};
 use aeronav_tests::{default_bundle, run_python, tiny_bundle};
 
 /// Graphs on aeronav's own Q4_1 operator, with the tests that check them instead:
-/// `tests/tests/generate_default.rs::the_q4_aeronav_decoder_matches_the_numpy_reference_token_for_token`
-/// and `tests/tests/gguf_operators.rs`.
-const ONLY_AERONAV_RUNS: [&str; 1] = ["decoder.q4_aeronav"];
+/// `tests/tests/generate_default.rs::the_q4_aeronav_decoder_matches_the_numpy_reference_token_for_token`,
+/// `the_q4_aeronav_q8_decoder_matches_the_numpy_reference_with_its_rounding` there, and
+/// `tests/tests/gguf_operators.rs`.
+const ONLY_AERONAV_RUNS: [&str; 2] = ["decoder.q4_aeronav", "decoder.q4_aeronav_q8"];
 
 fn check_bundle(bundle_dir: &Path) {
     let tmp = tempfile::tempdir().unwrap();

@@ -9,10 +9,13 @@ in and one out (``projector``: features [1, rows, 96] -> embeddings [1, rows, 40
   ``smollm.AeronavQ41Linear`` lays out a decoder's;
 - its variant ``bad_scales``: the same node whose ``scale_min`` has one block too few, which the
   operator must refuse by name;
+- its variant ``q8_1``: the ``MatMulQ4_1`` node with ``activations="q8_1"``, and
+  ``bad_activations``: the same with an attribute value the operator must refuse by name;
 - its variant ``q8_0``: one ``MatMulQ8_0`` node, laid out as ``smollm.AeronavQ80Embedding`` lays
   out the decoder's output layer, and ``bad_q8_0_scales``: the same with one block of scales too few;
-- ``x.npy`` (3 rows), ``y.npy`` and ``y_q8_0.npy``: the products computed in float64 from the
-  blocks' definitions w = d * q + m and w = d * q, stored as float32.
+- ``x.npy`` (3 rows), ``y.npy``, ``y_q8_1.npy`` and ``y_q8_0.npy``: the products computed in
+  float64 from the blocks' definitions w = d * q + m and w = d * q (for ``q8_1``, of the rows as
+  ``smollm.q8_1_round_trip`` rounds them), stored as float32.
 """
 
 from __future__ import annotations
@@ -28,16 +31,17 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from builder import manifest as mf  # noqa: E402
 from builder.onnx_graph import GraphBuilder, value_info_spec  # noqa: E402
-from builder.smollm import AeronavQ41Linear, AeronavQ80Embedding  # noqa: E402
+from builder.smollm import AeronavQ41Linear, AeronavQ80Embedding, q8_1_round_trip  # noqa: E402
 
 K, N, ROWS = 96, 40, 3
 
 
-def layer_graph(operator: str, codes: np.ndarray, scales: np.ndarray) -> onnx.ModelProto:
+def layer_graph(operator: str, codes: np.ndarray, scales: np.ndarray, activations: str | None) -> onnx.ModelProto:
     g = GraphBuilder("block_linear")
     g.input("features", "float32", [1, "rows", K])
+    attributes = {} if activations is None else {"activations": activations}
     g.op(operator, ["features", g.weight("codes", codes), g.weight("scales", scales)],
-         name="block_linear", domain=AeronavQ41Linear.DOMAIN, out="embeddings")
+         name="block_linear", domain=AeronavQ41Linear.DOMAIN, out="embeddings", **attributes)
     g.outputs.append(onnx.helper.make_tensor_value_info("embeddings", onnx.TensorProto.FLOAT, [1, "rows", N]))
     return g.model(extra_opsets={AeronavQ41Linear.DOMAIN: 1}, doc=f"aeronav {operator} probe")
 
@@ -63,13 +67,17 @@ def main() -> int:
     q8_weight = (q8_d[..., None].astype(np.float64) * q8).reshape(N, K)
     np.save(out / "x.npy", x)
     np.save(out / "y.npy", (x.astype(np.float64) @ weight.T).astype(np.float32))
+    np.save(out / "y_q8_1.npy", (q8_1_round_trip(x).astype(np.float64) @ weight.T).astype(np.float32))
     np.save(out / "y_q8_0.npy", (x.astype(np.float64) @ q8_weight.T).astype(np.float32))
 
     manifest = mf.new_manifest("gguf-operators", "One aeronav GGUF block layer; for tests only.", out)
     q4_op, q8_op = AeronavQ41Linear.OPERATOR, AeronavQ80Embedding.OPERATOR
-    for variant, operator, c, sm in [(None, q4_op, codes, scale_min), ("bad_scales", q4_op, codes, scale_min[:, 1:]),
-                                     ("q8_0", q8_op, q8, q8_d), ("bad_q8_0_scales", q8_op, q8, q8_d[:, 1:])]:
-        model = layer_graph(operator, c, np.ascontiguousarray(sm))
+    for variant, operator, c, sm, activations in [
+        (None, q4_op, codes, scale_min, None), ("bad_scales", q4_op, codes, scale_min[:, 1:], None),
+        ("q8_1", q4_op, codes, scale_min, "q8_1"), ("bad_activations", q4_op, codes, scale_min, "int8"),
+        ("q8_0", q8_op, q8, q8_d, None), ("bad_q8_0_scales", q8_op, q8, q8_d[:, 1:], None),
+    ]:
+        model = layer_graph(operator, c, np.ascontiguousarray(sm), activations)
         path = out / f"block_linear{'_' + variant if variant else ''}.onnx"
         onnx.save(model, path)
         mf.add_graph(manifest, "projector", path, [value_info_spec(v) for v in model.graph.input],

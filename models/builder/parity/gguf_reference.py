@@ -6,7 +6,7 @@ rows and rotates the two halves. Both are the same function; a mistake in either
 token mismatch.
 
     python models/builder/parity/gguf_reference.py --gguf PATH --tokenizer models/default/decoder_tokenizer.json \
-        --prompt "Hello" [--chat] [--max-new 16]
+        --prompt "Hello" [--chat] [--max-new 16] [--q4-activations q8_1]
 """
 
 from __future__ import annotations
@@ -25,15 +25,21 @@ from builder import smollm  # noqa: E402  (config reading and dequantisation onl
 
 
 class GgufReference:
-    def __init__(self, gguf_path: Path, rope_layout: str = "interleaved"):
+    def __init__(self, gguf_path: Path, rope_layout: str = "interleaved", q4_activations: str = "f32"):
         """``rope_layout="half"`` applies the half-split rotation to the permuted rows: the trap of
-        REFERENCE §3, kept as a negative control that the parity check must be able to tell apart."""
+        REFERENCE §3, kept as a negative control that the parity check must be able to tell apart.
+        ``q4_activations="q8_1"`` rounds the inputs of the Q4_1 layers as aeronav's ``MatMulQ4_1``
+        with that attribute does (``smollm.q8_1_round_trip``)."""
         if rope_layout not in ("interleaved", "half"):
             raise ValueError(f"rope_layout {rope_layout!r}: expected 'interleaved' or 'half'")
+        if q4_activations not in smollm.Q4_ACTIVATIONS:
+            raise ValueError(f"q4_activations {q4_activations!r}: expected one of {smollm.Q4_ACTIVATIONS}")
         self.rope_layout = rope_layout
         reader = gguf.GGUFReader(str(gguf_path))
         self.config = smollm.read_config(reader)
         self.w = smollm.dequantised_tensors(reader)
+        self.rounded_inputs = {t.name for t in reader.tensors if q4_activations == "q8_1"
+                               and t.tensor_type == gguf.GGMLQuantizationType.Q4_1}
         c = self.config
         exponents = np.arange(0, c.head_dim, 2, dtype=np.float64) / c.head_dim
         self.inv_freq = (1.0 / (c.rope_base ** exponents)).astype(np.float32)
@@ -62,6 +68,11 @@ class GgufReference:
             out[..., half:] = first * sin + second * cos
         return out
 
+    def _linear(self, x: np.ndarray, name: str) -> np.ndarray:
+        if name in self.rounded_inputs:
+            x = smollm.q8_1_round_trip(x)
+        return x @ self.w[name].T
+
     def forward(self, tokens: list[int], cache: list | None, start: int) -> tuple[np.ndarray, list]:
         """Logits [len(tokens), vocab] for tokens at positions start.., extending the cache."""
         c = self.config
@@ -74,9 +85,9 @@ class GgufReference:
         for i in range(c.layers):
             p = f"blk.{i}."
             x = self._rms(h, w[p + "attn_norm.weight"])
-            q = (x @ w[p + "attn_q.weight"].T).reshape(seq, c.heads, c.head_dim).transpose(1, 0, 2)
-            k = (x @ w[p + "attn_k.weight"].T).reshape(seq, c.kv_heads, c.head_dim).transpose(1, 0, 2)
-            v = (x @ w[p + "attn_v.weight"].T).reshape(seq, c.kv_heads, c.head_dim).transpose(1, 0, 2)
+            q = self._linear(x, p + "attn_q.weight").reshape(seq, c.heads, c.head_dim).transpose(1, 0, 2)
+            k = self._linear(x, p + "attn_k.weight").reshape(seq, c.kv_heads, c.head_dim).transpose(1, 0, 2)
+            v = self._linear(x, p + "attn_v.weight").reshape(seq, c.kv_heads, c.head_dim).transpose(1, 0, 2)
             q = self._rope(q, positions)
             k = self._rope(k, positions)
             k_all = np.concatenate([cache[i][0], k], axis=1)
@@ -93,12 +104,12 @@ class GgufReference:
                 probs = np.exp(scores)
                 probs /= probs.sum(axis=-1, keepdims=True)
                 heads_out[head] = probs @ v_all[kv]
-            attn = heads_out.transpose(1, 0, 2).reshape(seq, c.width) @ w[p + "attn_output.weight"].T
+            attn = self._linear(heads_out.transpose(1, 0, 2).reshape(seq, c.width), p + "attn_output.weight")
             h = h + attn
             x = self._rms(h, w[p + "ffn_norm.weight"])
-            gate = x @ w[p + "ffn_gate.weight"].T
-            up = x @ w[p + "ffn_up.weight"].T
-            h = h + ((gate / (1.0 + np.exp(-gate))) * up) @ w[p + "ffn_down.weight"].T
+            gate = self._linear(x, p + "ffn_gate.weight")
+            up = self._linear(x, p + "ffn_up.weight")
+            h = h + self._linear((gate / (1.0 + np.exp(-gate))) * up, p + "ffn_down.weight")
         h = self._rms(h, w["output_norm.weight"])
         return h @ w["token_embd.weight"].T, new_cache
 
@@ -131,13 +142,15 @@ def main() -> int:
     parser.add_argument("--prompt", required=True)
     parser.add_argument("--chat", action="store_true")
     parser.add_argument("--max-new", type=int, default=16)
+    parser.add_argument("--q4-activations", choices=smollm.Q4_ACTIVATIONS, default="f32",
+                        help="q8_1: round the Q4_1 layers' inputs as MatMulQ4_1 with that attribute does")
     args = parser.parse_args()
     from tokenizers import Tokenizer
 
     tokenizer = Tokenizer.from_file(str(args.tokenizer))
     text = chat_prompt(args.prompt) if args.chat else args.prompt
     ids = tokenizer.encode(text, add_special_tokens=False).ids
-    reference = GgufReference(args.gguf)
+    reference = GgufReference(args.gguf, q4_activations=args.q4_activations)
     out = reference.greedy(ids, args.max_new, {0, 2})
     print(out)
     print(repr(tokenizer.decode(out, skip_special_tokens=True)))

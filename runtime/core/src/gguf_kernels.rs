@@ -15,11 +15,19 @@
 //!
 //! Output: f32 `[..., N]`.
 //!
+//! `MatMulQ4_1` takes a string attribute `activations`: `"f32"` (or none) multiplies `x` as it
+//! is; `"q8_1"` multiplies `x'` instead, each block of 32 inputs rounded to 8-bit codes with one
+//! f32 scale (`Q8Rows`, llama.cpp's companion format of Q4_1). One token's products are then exact
+//! integer dot products of the codes, scaled per block: in AVX2 that reads and multiplies 32 codes
+//! in a few instructions where converting them to floats took several times as many, which made
+//! the decoder's layers about twice as fast on one token (`tests::kernel_times`).
+//!
 //! One token's products (one input row) use fused multiply-adds in a fixed order, in AVX2 + FMA
 //! where the CPU has them and in portable code (`f32::mul_add`) on other architectures: both give
 //! the same bits. On x86 without AVX2 and FMA, where `mul_add` is done in software, the portable
-//! order runs with separate multiplies and adds instead, which rounds differently. Several rows (a
-//! prompt) go through a dequantised f32 matrix product, whose order is the matrix library's.
+//! order runs with separate multiplies and adds instead, which rounds differently (and multiplies
+//! `x'` as floats under `"q8_1"`). Several rows (a prompt) go through a dequantised f32 matrix
+//! product of `x` or `x'`, whose order is the matrix library's.
 
 use ort::operator::{
     BoxedKernel, ComputeContext, KernelContext, Operator, OperatorDomain, OperatorInput,
@@ -159,17 +167,22 @@ impl Operator for BlockMatMul {
         [OperatorOutput::required(TensorElementType::Float32)]
     }
 
-    fn create_kernel<'attr>(&self, _: &KernelContext<'attr>) -> ort::Result<Self::Kernel<'attr>> {
+    fn create_kernel<'attr>(&self, ctx: &KernelContext<'attr>) -> ort::Result<Self::Kernel<'attr>> {
         let format = self.0;
-        Ok(Box::new(move |ctx: &ComputeContext| compute(ctx, format)))
+        let value = ctx.get::<String>("activations");
+        let activations = Activations::parse(format, value.as_deref())
+            .map_err(|m| ort::Error::new(format!("{DOMAIN}.{}: {m}", format.operator())))?;
+        Ok(Box::new(move |ctx: &ComputeContext| {
+            compute(ctx, format, activations)
+        }))
     }
 }
 
 /// The kernel's entry: a panic (a bug here) becomes the node's error instead of unwinding into
 /// ONNX Runtime, which would abort the process.
-fn compute(ctx: &ComputeContext, format: Format) -> ort::Result<()> {
+fn compute(ctx: &ComputeContext, format: Format, activations: Activations) -> ort::Result<()> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        compute_checked(ctx, format)
+        compute_checked(ctx, format, activations)
     }))
     .unwrap_or_else(|_| Err(panicked(format)))
 }
@@ -181,7 +194,11 @@ fn panicked(format: Format) -> ort::Error {
     ))
 }
 
-fn compute_checked(ctx: &ComputeContext, format: Format) -> ort::Result<()> {
+fn compute_checked(
+    ctx: &ComputeContext,
+    format: Format,
+    activations: Activations,
+) -> ort::Result<()> {
     let op = format.operator();
     let input = |i: usize, name: &str| {
         ctx.input(i)?
@@ -221,19 +238,15 @@ fn compute_checked(ctx: &ComputeContext, format: Format) -> ort::Result<()> {
         scale_min,
         blocks: shape.k / BLOCK,
     };
-    let sums = block_sums(x);
-    let rows = Rows {
-        x,
-        sums: &sums,
-        m: shape.m,
-    };
+    let kernel = Kernel::detect();
+    let input = Input::prepare(x, shape.m, activations, kernel);
+    let rows = input.rows(x, shape.m);
     let out = SharedOut(y.as_mut_ptr());
     let per_task = match shape.m {
         1 => COLUMNS_PER_TOKEN_TASK,
         _ => shape.n.div_ceil(PROMPT_TASKS).next_multiple_of(LANES),
     };
     let tasks = shape.n.div_ceil(per_task);
-    let kernel = Kernel::detect();
     let failed = std::sync::atomic::AtomicBool::new(false);
     ctx.par_for(tasks, tasks, |task| {
         let first = task * per_task;
@@ -326,11 +339,176 @@ impl Weights<'_> {
     }
 }
 
-/// The input rows, `[M, K]`, with their block sums.
+/// The input rows, `[M, K]`, with their block sums, and their Q8_1 blocks when the layer's
+/// activations are quantised (`sums` then are the quantised blocks' sums).
 struct Rows<'a> {
     x: &'a [f32],
     sums: &'a [f32],
     m: usize,
+    q8: Option<&'a Q8Rows>,
+}
+
+/// How a layer's kernel takes its input rows: the `activations` attribute of `MatMulQ4_1`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Activations {
+    /// As they are (the attribute absent, or `"f32"`).
+    F32,
+    /// Each block of 32 rounded to 8-bit codes with one f32 scale first (`"q8_1"`, llama.cpp's
+    /// companion format of Q4_1), so that one token's products are integer dot products.
+    Q8_1,
+}
+
+impl Activations {
+    /// The attribute's value, as a graph names it.
+    pub const fn attribute(self) -> &'static str {
+        match self {
+            Activations::F32 => "f32",
+            Activations::Q8_1 => "q8_1",
+        }
+    }
+
+    fn parse(format: Format, value: Option<&str>) -> Result<Activations, String> {
+        match (format, value) {
+            (_, None | Some("f32")) => Ok(Activations::F32),
+            (Format::Q4_1, Some("q8_1")) => Ok(Activations::Q8_1),
+            (Format::Q8_0, Some(v)) => Err(format!(
+                "attribute `activations` is {v:?}: this operator takes only \"f32\" (or no attribute)"
+            )),
+            (Format::Q4_1, Some(v)) => Err(format!(
+                "attribute `activations` is {v:?}: expected \"f32\" or \"q8_1\""
+            )),
+        }
+    }
+}
+
+/// Input rows in Q8_1 blocks: per block of 32, `d = amax / 127` and codes
+/// `q = round_half_even(x · 127 / amax)` (all 0 with `d = 0` when the block is 0); each stands for
+/// `x' = d · q`. With each block's `d` goes `s = d · Σ q`, the pairs laid out as Q4_1's `d` and
+/// `m` are. A block with a value that is not finite gets `d` and `s` NaN, so the products it
+/// enters are NaN too.
+struct Q8Rows {
+    codes: Vec<i8>,
+    scale_sum: Vec<f32>,
+}
+
+impl Q8Rows {
+    fn quantise(x: &[f32]) -> Q8Rows {
+        let mut q = Q8Rows {
+            codes: vec![0; x.len()],
+            scale_sum: vec![0.0; 2 * (x.len() / BLOCK)],
+        };
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            // SAFETY: the CPU has AVX2; the lengths are set above.
+            unsafe { q.quantise_avx2(x) };
+            return q;
+        }
+        q.quantise_portable(x);
+        q
+    }
+
+    fn quantise_portable(&mut self, x: &[f32]) {
+        // Adding and taking away 1.5 · 2^23 rounds |v| < 2^22 to the nearest integer, ties to
+        // even, in the default rounding mode and in plain f32 arithmetic that vectorises
+        // (`round_ties_even` is a library call on x86-64 without SSE 4.1).
+        const ROUNDER: f32 = 12_582_912.0;
+        let blocks = x
+            .chunks_exact(BLOCK)
+            .zip(self.codes.chunks_exact_mut(BLOCK));
+        for ((xb, codes), ds) in blocks.zip(self.scale_sum.chunks_exact_mut(2)) {
+            let amax = xb.iter().fold(0.0f32, |a, v| a.max(v.abs()));
+            let finite = xb.iter().all(|v| v.is_finite());
+            let mut total = 0i32;
+            if amax > 0.0 && finite {
+                let inverse = 127.0 / amax;
+                for (c, v) in codes.iter_mut().zip(xb) {
+                    let r = ((v * inverse + ROUNDER) - ROUNDER).clamp(-127.0, 127.0) as i32;
+                    *c = r as i8;
+                    total += r;
+                }
+            }
+            let d = if finite { amax / 127.0 } else { f32::NAN };
+            ds.copy_from_slice(&[d, d * total as f32]);
+        }
+    }
+
+    /// `quantise_portable` in AVX2, with the same bits: `round_ps` to nearest rounds ties to even
+    /// as the portable addition does, and the codes' sums are exact either way.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn quantise_avx2(&mut self, x: &[f32]) {
+        use std::arch::x86_64::*;
+        let magnitude = _mm256_set1_ps(f32::from_bits(0x7fff_ffff));
+        let infinity = _mm256_set1_ps(f32::INFINITY);
+        // packs_epi32 and packs_epi16 interleave the 128-bit halves; this puts the codes back.
+        let order = _mm256_setr_epi32(0, 4, 1, 5, 2, 6, 3, 7);
+        let blocks = x.len() / BLOCK;
+        for b in 0..blocks {
+            let p = x.as_ptr().add(b * BLOCK);
+            let v: [__m256; 4] = std::array::from_fn(|i| _mm256_loadu_ps(p.add(8 * i)));
+            let a: [__m256; 4] = std::array::from_fn(|i| _mm256_and_ps(v[i], magnitude));
+            let finite = a
+                .iter()
+                .all(|&a| _mm256_movemask_ps(_mm256_cmp_ps(a, infinity, _CMP_LT_OQ)) == 0xff);
+            let m = _mm256_max_ps(_mm256_max_ps(a[0], a[1]), _mm256_max_ps(a[2], a[3]));
+            let m = _mm_max_ps(_mm256_castps256_ps128(m), _mm256_extractf128_ps(m, 1));
+            let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
+            let amax = _mm_cvtss_f32(_mm_max_ss(m, _mm_shuffle_ps(m, m, 1)));
+            let mut total = 0i32;
+            let out = self.codes.as_mut_ptr().add(b * BLOCK) as *mut __m256i;
+            if amax > 0.0 && finite {
+                let inverse = _mm256_set1_ps(127.0 / amax);
+                let r: [__m256i; 4] = std::array::from_fn(|i| {
+                    let scaled = _mm256_mul_ps(v[i], inverse);
+                    let rounded =
+                        _mm256_round_ps(scaled, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
+                    _mm256_cvtps_epi32(rounded)
+                });
+                let sum =
+                    _mm256_add_epi32(_mm256_add_epi32(r[0], r[1]), _mm256_add_epi32(r[2], r[3]));
+                let sum = _mm_add_epi32(
+                    _mm256_castsi256_si128(sum),
+                    _mm256_extracti128_si256(sum, 1),
+                );
+                let sum = _mm_add_epi32(sum, _mm_unpackhi_epi64(sum, sum));
+                total = _mm_cvtsi128_si32(_mm_add_epi32(sum, _mm_shuffle_epi32(sum, 1)));
+                let words = _mm256_packs_epi16(
+                    _mm256_packs_epi32(r[0], r[1]),
+                    _mm256_packs_epi32(r[2], r[3]),
+                );
+                _mm256_storeu_si256(out, _mm256_permutevar8x32_epi32(words, order));
+            } else {
+                _mm256_storeu_si256(out, _mm256_setzero_si256());
+            }
+            let d = if finite { amax / 127.0 } else { f32::NAN };
+            *self.scale_sum.get_unchecked_mut(2 * b) = d;
+            *self.scale_sum.get_unchecked_mut(2 * b + 1) = d * total as f32;
+        }
+    }
+
+    fn scale(&self, block: usize) -> f32 {
+        self.scale_sum[2 * block]
+    }
+
+    /// Each block's `s`, the sum of its `x'`.
+    fn sums(&self) -> Vec<f32> {
+        self.scale_sum.iter().skip(1).step_by(2).copied().collect()
+    }
+
+    /// `x'` = `d · q` of every value (exact in f32).
+    fn dequantised(&self) -> Vec<f32> {
+        let mut x = vec![0.0; self.codes.len()];
+        for ((out, codes), &d) in x
+            .chunks_exact_mut(BLOCK)
+            .zip(self.codes.chunks_exact(BLOCK))
+            .zip(self.scale_sum.iter().step_by(2))
+        {
+            for (o, &c) in out.iter_mut().zip(codes) {
+                *o = d * c as f32;
+            }
+        }
+        x
+    }
 }
 
 /// The sums of each input row over each block, `[M, K / 32]`.
@@ -344,6 +522,45 @@ fn block_sums(x: &[f32]) -> Vec<f32> {
             s
         })
         .collect()
+}
+
+/// The input rows as a kernel takes them. With Q8_1 activations: their blocks, for the integer
+/// products of one row, or their rounded values `x'` where floats are multiplied instead (several
+/// rows, or a CPU without the integer kernel), with the blocks' sums of `x'` either way.
+struct Input {
+    q8: Option<Q8Rows>,
+    rounded: Option<Vec<f32>>,
+    sums: Vec<f32>,
+}
+
+impl Input {
+    fn prepare(x: &[f32], m: usize, activations: Activations, kernel: Kernel) -> Input {
+        match activations {
+            Activations::F32 => Input {
+                q8: None,
+                rounded: None,
+                sums: block_sums(x),
+            },
+            Activations::Q8_1 => {
+                let q8 = Q8Rows::quantise(x);
+                let integer = m == 1 && kernel.has_integer_products();
+                Input {
+                    rounded: (!integer).then(|| q8.dequantised()),
+                    sums: q8.sums(),
+                    q8: integer.then_some(q8),
+                }
+            }
+        }
+    }
+
+    fn rows<'a>(&'a self, x: &'a [f32], m: usize) -> Rows<'a> {
+        Rows {
+            x: self.rounded.as_deref().unwrap_or(x),
+            sums: &self.sums,
+            m,
+            q8: self.q8.as_ref(),
+        }
+    }
 }
 
 /// `y`'s storage, written by the pool's tasks column range by column range.
@@ -396,6 +613,17 @@ impl Kernel {
         Kernel::Portable
     }
 
+    /// Whether one row in Q8_1 blocks takes the integer products (`dot_q8`). `Unfused` multiplies
+    /// its floats `x'` instead: its integer loop does not vectorise, and took twice as long as the
+    /// float one (`tests::kernel_times`).
+    fn has_integer_products(self) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if self == Kernel::Unfused {
+            return false;
+        }
+        true
+    }
+
     /// `part[r, c] = y[r, columns.start + c]` for every input row `r`. One input row (decoding
     /// a token) reads each weight once from its 4-bit codes; several (a prompt) dequantise the
     /// columns' weights once and multiply them as one matrix.
@@ -407,9 +635,12 @@ impl Kernel {
         part: &mut [f32],
         tile: &mut Vec<f32>,
     ) {
-        let &Rows { x, sums, m } = rows;
+        let &Rows { x, sums, m, q8 } = rows;
         if m > 1 {
             return self.columns_dequantised(w, x, m, columns, part, tile);
+        }
+        if let Some(q8) = q8 {
+            return self.columns_q8(w, q8, columns, part);
         }
         match self {
             Kernel::Portable => portable_columns::<true>(w, x, sums, columns, part),
@@ -420,6 +651,31 @@ impl Kernel {
                 Format::Q4_1 => avx2_columns::<false>(w, x, sums, columns, part),
                 Format::Q8_0 => avx2_columns::<true>(w, x, sums, columns, part),
             },
+        }
+    }
+
+    /// One input row in Q8_1 blocks against Q4_1 weights (`Activations::Q8_1`).
+    fn columns_q8(
+        self,
+        w: &Weights,
+        q8: &Q8Rows,
+        columns: std::ops::Range<usize>,
+        part: &mut [f32],
+    ) {
+        debug_assert_eq!(
+            w.format,
+            Format::Q4_1,
+            "Activations::parse allows Q8_1 only for Q4_1"
+        );
+        match self {
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx2Fma => avx2_columns_q8(w, q8, columns, part),
+            _ => {
+                for (c, n) in columns.enumerate() {
+                    let (codes, sm) = w.row(n);
+                    part[c] = dot_q8(codes, sm, q8);
+                }
+            }
         }
     }
 
@@ -509,6 +765,154 @@ fn dot_codes<const FUSED: bool>(
         }
     }
     lane_sum(&acc) + offset
+}
+
+/// One output of one Q8_1 input row against a Q4_1 weight row. Blocks go in pairs: block `b`
+/// of a pair adds to lanes `4p .. 4p + 4` (`p` its place in the pair; a last, unpaired block is
+/// in place 0). Lane `l` of a block is the exact integer sum of the products of codes
+/// `4l .. 4l + 4` and `16 + 4l .. 16 + 4l + 4`, times `d_w · d_x`, in a fused multiply-add.
+/// The minimums' terms `m · s` are added up by place too, product then sum.
+#[inline(always)]
+fn dot_q8(codes: &[u8], sm: &[f32], q8: &Q8Rows) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let mut offset = [0.0f32; 2];
+    for (b, ((block, dm), xq)) in codes
+        .chunks_exact(BLOCK / 2)
+        .zip(sm.chunks_exact(2))
+        .zip(q8.codes.chunks_exact(BLOCK))
+        .enumerate()
+    {
+        let place = b % 2;
+        let (dx, s) = (q8.scale_sum[2 * b], q8.scale_sum[2 * b + 1]);
+        let scale = dm[0] * dx;
+        for l in 0..4 {
+            let mut sum = 0i32;
+            for j in 4 * l..4 * l + 4 {
+                sum += (block[j] & 0x0f) as i32 * xq[j] as i32;
+                sum += (block[j] >> 4) as i32 * xq[j + LANES] as i32;
+            }
+            let lane = &mut acc[4 * place + l];
+            *lane = scale.mul_add(sum as f32, *lane);
+        }
+        offset[place] += dm[1] * s;
+    }
+    let quarter: [f32; 4] = std::array::from_fn(|j| acc[j] + acc[j + 4]);
+    (quarter[0] + quarter[2]) + (quarter[1] + quarter[3]) + (offset[0] + offset[1])
+}
+
+/// `dot_q8` of one input row in AVX2 and FMA, two weight rows at a time sharing the loads of x.
+#[cfg(target_arch = "x86_64")]
+fn avx2_columns_q8(w: &Weights, q8: &Q8Rows, columns: std::ops::Range<usize>, part: &mut [f32]) {
+    let mut c = 0;
+    let mut n = columns.start;
+    while n < columns.end {
+        let a = w.row(n);
+        let b = if n + 1 < columns.end { w.row(n + 1) } else { a };
+        // SAFETY: `Kernel::detect` saw AVX2 and FMA on this CPU (the only way to this kernel);
+        // the rows and the quantised x have the lengths `Shapes::check` checked.
+        let (ya, yb) = unsafe { dot_pair_q8_avx2(a, b, q8) };
+        part[c] = ya;
+        if n + 1 < columns.end {
+            part[c + 1] = yb;
+        }
+        c += 2;
+        n += 2;
+    }
+}
+
+/// `dot_q8` of two weight rows, operation for operation, so it gives the same bits: a pair of
+/// blocks is one register of low nibbles (codes 0 – 15 of both blocks) and one of high nibbles.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn dot_pair_q8_avx2(
+    (codes_a, sm_a): (&[u8], &[f32]),
+    (codes_b, sm_b): (&[u8], &[f32]),
+    q8: &Q8Rows,
+) -> (f32, f32) {
+    use std::arch::x86_64::*;
+    let blocks = q8.scale_sum.len() / 2;
+    debug_assert!(codes_a.len() == blocks * BLOCK / 2 && codes_b.len() == codes_a.len());
+    debug_assert!(q8.codes.len() == blocks * BLOCK && sm_a.len() == 2 * blocks);
+    let nibble = _mm256_set1_epi8(0x0f);
+    let ones = _mm256_set1_epi16(1);
+    // Lane 0 of a pair's scale_sum product, `d_w · d_x` of its first block, into lanes 0 – 3,
+    // lane 2 (the second block's) into lanes 4 – 7.
+    let spread = _mm256_setr_epi32(0, 0, 0, 0, 2, 2, 2, 2);
+    let (mut acc_a, mut acc_b) = (_mm256_setzero_ps(), _mm256_setzero_ps());
+    // Lanes 1 and 3: the pairs' first and second blocks' `m · s`.
+    let (mut offset_a, mut offset_b) = (_mm_setzero_ps(), _mm_setzero_ps());
+    let xp = q8.codes.as_ptr();
+    let mut b = 0;
+    while b + 1 < blocks {
+        let at = |block: usize, half: usize| xp.add(block * BLOCK + half * LANES) as *const __m128i;
+        let x_low = _mm256_loadu2_m128i(at(b + 1, 0), at(b, 0));
+        let x_high = _mm256_loadu2_m128i(at(b + 1, 1), at(b, 1));
+        let xs = _mm_loadu_ps(q8.scale_sum.as_ptr().add(2 * b));
+        for (codes, sm, acc, offset) in [
+            (codes_a, sm_a, &mut acc_a, &mut offset_a),
+            (codes_b, sm_b, &mut acc_b, &mut offset_b),
+        ] {
+            let raw = _mm256_loadu_si256(codes.as_ptr().add(b * BLOCK / 2) as *const __m256i);
+            let low = _mm256_and_si256(raw, nibble);
+            let high = _mm256_and_si256(_mm256_srli_epi16(raw, 4), nibble);
+            // Codes are at most 15 and |x codes| at most 127: no sum here saturates (≤ 7620).
+            let pairs = _mm256_add_epi16(
+                _mm256_maddubs_epi16(low, x_low),
+                _mm256_maddubs_epi16(high, x_high),
+            );
+            let fours = _mm256_cvtepi32_ps(_mm256_madd_epi16(pairs, ones));
+            let products = _mm_mul_ps(_mm_loadu_ps(sm.as_ptr().add(2 * b)), xs);
+            let scale = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(products), spread);
+            *acc = _mm256_fmadd_ps(scale, fours, *acc);
+            *offset = _mm_add_ps(*offset, products);
+        }
+        b += 2;
+    }
+    if b < blocks {
+        // The unpaired last block, in lanes 0 – 3 and place 0.
+        let x_low = _mm_loadu_si128(xp.add(b * BLOCK) as *const __m128i);
+        let x_high = _mm_loadu_si128(xp.add(b * BLOCK + LANES) as *const __m128i);
+        let nibble = _mm_set1_epi8(0x0f);
+        let (dx, s) = (q8.scale(b), *q8.scale_sum.get_unchecked(2 * b + 1));
+        for (codes, sm, acc, offset) in [
+            (codes_a, sm_a, &mut acc_a, &mut offset_a),
+            (codes_b, sm_b, &mut acc_b, &mut offset_b),
+        ] {
+            let raw = _mm_loadu_si128(codes.as_ptr().add(b * BLOCK / 2) as *const __m128i);
+            let low = _mm_and_si128(raw, nibble);
+            let high = _mm_and_si128(_mm_srli_epi16(raw, 4), nibble);
+            let pairs = _mm_add_epi16(
+                _mm_maddubs_epi16(low, x_low),
+                _mm_maddubs_epi16(high, x_high),
+            );
+            let fours = _mm_cvtepi32_ps(_mm_madd_epi16(pairs, _mm_set1_epi16(1)));
+            let scale = _mm_set1_ps(*sm.get_unchecked(2 * b) * dx);
+            let first = _mm_fmadd_ps(scale, fours, _mm256_castps256_ps128(*acc));
+            *acc = _mm256_insertf128_ps(*acc, first, 0);
+            let m_s = _mm_set_ps(0.0, 0.0, *sm.get_unchecked(2 * b + 1) * s, 0.0);
+            *offset = _mm_add_ps(*offset, m_s);
+        }
+    }
+    let total = |acc, offset: __m128| {
+        let places = _mm_add_ss(
+            _mm_shuffle_ps(offset, offset, 1),
+            _mm_shuffle_ps(offset, offset, 3),
+        );
+        lane_sum8_avx2(acc) + _mm_cvtss_f32(places)
+    };
+    (total(acc_a, offset_a), total(acc_b, offset_b))
+}
+
+/// The 8 lanes' sum in `dot_q8`'s order: quarter[j] = acc[j] + acc[j + 4], then
+/// (q0 + q2) + (q1 + q3).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[inline]
+unsafe fn lane_sum8_avx2(acc: std::arch::x86_64::__m256) -> f32 {
+    use std::arch::x86_64::*;
+    let quarter = _mm_add_ps(_mm256_castps256_ps128(acc), _mm256_extractf128_ps(acc, 1));
+    let pairs = _mm_add_ps(quarter, _mm_movehl_ps(quarter, quarter));
+    _mm_cvtss_f32(_mm_add_ss(pairs, _mm_shuffle_ps(pairs, pairs, 1)))
 }
 
 /// `part[c] = y[columns.start + c]` of one input row in AVX2 and FMA, two weight rows at a time
@@ -778,9 +1182,149 @@ mod tests {
         };
         let sums = block_sums(x);
         let mut y = vec![0.0; m * n];
-        let rows = Rows { x, sums: &sums, m };
+        let rows = Rows {
+            x,
+            sums: &sums,
+            m,
+            q8: None,
+        };
         kernel.columns(&w, &rows, 0..n, &mut y, &mut Vec::new());
         y
+    }
+
+    /// `run` with Q8_1 activations, as `compute_checked` prepares them.
+    fn run_q8(
+        kernel: Kernel,
+        (codes, sm, x): (&[u8], &[f32], &[f32]),
+        m: usize,
+        k: usize,
+        n: usize,
+    ) -> Vec<f32> {
+        let w = Weights {
+            format: Format::Q4_1,
+            codes,
+            scale_min: sm,
+            blocks: k / BLOCK,
+        };
+        let input = Input::prepare(x, m, Activations::Q8_1, kernel);
+        let mut y = vec![0.0; m * n];
+        kernel.columns(&w, &input.rows(x, m), 0..n, &mut y, &mut Vec::new());
+        y
+    }
+
+    /// Q8_1's definition, value by value in f64: the scale, the codes (ties to even), and the
+    /// rounded value within half a step of the input.
+    fn q8_1_round_trip(x: &[f32]) -> Vec<f32> {
+        x.chunks_exact(BLOCK)
+            .flat_map(|b| {
+                let amax = b.iter().fold(0.0f64, |a, v| a.max(v.abs() as f64));
+                let d = amax / 127.0;
+                b.iter().map(move |&v| match amax {
+                    0.0 => 0.0,
+                    _ => ((v as f64 * 127.0 / amax).round_ties_even() * d) as f32,
+                })
+            })
+            .collect()
+    }
+
+    #[test]
+    fn q8_1_blocks_follow_their_definition() {
+        let (_, _, mut x) = layer(Format::Q4_1, 1, 128, 1);
+        x[32..64].fill(0.0); // a block of zeros
+                             // A block whose scale is 1, with two ties.
+        x[64..96].fill(0.25);
+        (x[64], x[65], x[66]) = (127.0, 2.5, -3.5);
+        let q8 = Q8Rows::quantise(&x);
+        assert_eq!(
+            (q8.scale(2), &q8.codes[64..68]),
+            (1.0, &[127, 2, -4, 0][..])
+        );
+        let want = q8_1_round_trip(&x);
+        let got = q8.dequantised();
+        for (i, ((g, w), v)) in got.iter().zip(&want).zip(&x).enumerate() {
+            assert!(
+                (g - w).abs() <= 1e-6 * w.abs().max(1.0),
+                "value {i}: {g} against {w}"
+            );
+            let step = q8.scale(i / BLOCK);
+            assert!(
+                (g - v).abs() <= 0.5 * step * (1.0 + 1e-5),
+                "value {i}: {g} for {v}"
+            );
+        }
+        assert_eq!(q8.scale(1), 0.0);
+        assert!(q8.codes.iter().all(|&c| c >= -127));
+        for (b, s) in q8.sums().iter().enumerate() {
+            let exact: f32 = got[b * BLOCK..(b + 1) * BLOCK].iter().sum();
+            assert!((s - exact).abs() <= 1e-5 * (1.0 + exact.abs()), "block {b}");
+        }
+        x[100] = f32::NAN;
+        let q8 = Q8Rows::quantise(&x);
+        assert!(q8.scale(3).is_nan() && q8.sums()[3].is_nan());
+        assert!((0..3).all(|b| q8.scale(b).is_finite()));
+    }
+
+    #[test]
+    fn q8_1_blocks_are_the_same_in_every_instruction_set() {
+        let (_, _, mut x) = layer(Format::Q4_1, 3, 256, 1);
+        x[40..72].fill(0.0);
+        x[100] = f32::NAN;
+        x[200] = f32::INFINITY;
+        x[300..332].iter_mut().for_each(|v| *v *= 1e-30);
+        let mut portable = Q8Rows {
+            codes: vec![0; x.len()],
+            scale_sum: vec![0.0; 2 * x.len() / BLOCK],
+        };
+        portable.quantise_portable(&x);
+        let detected = Q8Rows::quantise(&x);
+        assert_eq!(detected.codes, portable.codes);
+        let bits = |q: &Q8Rows| q.scale_sum.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&detected), bits(&portable));
+    }
+
+    /// With Q8_1 activations every kernel computes the Q4_1 product of the rounded input, and
+    /// the fused ones give the portable form's bits.
+    #[test]
+    fn q8_1_products_are_the_products_of_the_rounded_rows() {
+        let (k, n) = (96, 7);
+        for m in [1, 3] {
+            let (codes, sm, x) = layer(Format::Q4_1, m, k, n);
+            let rounded = q8_1_round_trip(&x);
+            let want = reference(Format::Q4_1, (&codes, &sm, &rounded), m, k, n);
+            let portable = run_q8(Kernel::Portable, (&codes, &sm, &x), m, k, n);
+            for kernel in kernels() {
+                let got = run_q8(kernel, (&codes, &sm, &x), m, k, n);
+                for (g, w) in got.iter().zip(&want) {
+                    assert!(
+                        (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
+                        "{kernel:?}, m = {m}: {g} against {w}"
+                    );
+                }
+                #[cfg(target_arch = "x86_64")]
+                if kernel == Kernel::Unfused {
+                    continue;
+                }
+                if m == 1 {
+                    assert_eq!(got, portable, "{kernel:?}");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn activations_name_what_is_expected() {
+        let parse = Activations::parse;
+        assert_eq!(parse(Format::Q4_1, None), Ok(Activations::F32));
+        assert_eq!(parse(Format::Q4_1, Some("f32")), Ok(Activations::F32));
+        assert_eq!(parse(Format::Q4_1, Some("q8_1")), Ok(Activations::Q8_1));
+        assert_eq!(parse(Format::Q8_0, Some("f32")), Ok(Activations::F32));
+        let e = parse(Format::Q4_1, Some("int8")).unwrap_err();
+        assert!(e.contains("`activations`") && e.contains("\"q8_1\""), "{e}");
+        let e = parse(Format::Q8_0, Some("q8_1")).unwrap_err();
+        assert!(
+            e.contains("`activations`") && e.contains("only \"f32\""),
+            "{e}"
+        );
     }
 
     /// Every kernel this CPU runs.
@@ -881,31 +1425,36 @@ mod tests {
                 scale_min: &sm,
                 blocks: k / BLOCK,
             };
-            let sums = block_sums(&x);
-            let rows = Rows {
-                x: &x,
-                sums: &sums,
-                m,
-            };
             let (mut y, mut tile) = (vec![0.0; m * n], Vec::new());
-            let mut first: Option<Vec<f32>> = None;
-            for kernel in kernels() {
+            // The first kernel's output of each kind of activations, to hold the others to.
+            let mut firsts: Vec<(Activations, Vec<f32>)> = Vec::new();
+            let mut runs: Vec<_> = kernels()
+                .into_iter()
+                .map(|k| (k, Activations::F32))
+                .collect();
+            if format == Format::Q4_1 && m == 1 {
+                runs.extend(kernels().into_iter().map(|k| (k, Activations::Q8_1)));
+            }
+            for (kernel, activations) in runs {
                 let mut times: Vec<f64> = (0..10)
                     .map(|_| {
+                        // The input's preparation counts: the operator does it on every call.
                         let t = std::time::Instant::now();
-                        kernel.columns(&w, &rows, 0..n, &mut y, &mut tile);
+                        let input = Input::prepare(&x, m, activations, kernel);
+                        kernel.columns(&w, &input.rows(&x, m), 0..n, &mut y, &mut tile);
                         t.elapsed().as_secs_f64() * 1e3
                     })
                     .skip(1)
                     .collect();
                 times.sort_by(f64::total_cmp);
+                let activations_name = activations.attribute();
                 println!(
-                    "{format:?}, M {m}, K {k}, N {n}: {kernel:?} {:.3} ms",
+                    "{format:?}, M {m}, K {k}, N {n}: {kernel:?}, {activations_name} activations {:.3} ms",
                     times[times.len() / 2]
                 );
-                match &first {
-                    None => first = Some(y.clone()),
-                    Some(want) => {
+                match firsts.iter().find(|(a, _)| *a == activations) {
+                    None => firsts.push((activations, y.clone())),
+                    Some((_, want)) => {
                         // Against the largest output: Q8_0's wide codes make the terms of an
                         // output that cancels to near 0 far larger than it.
                         let scale = want.iter().fold(1.0f32, |a, w| a.max(w.abs()));
