@@ -82,6 +82,8 @@ def main() -> int:
         sequence = ids + continuation
         logits, _ = reference.forward(sequence[:-1], None, 0)
         base = np.argmax(logits[len(ids) - 1:], axis=-1)
+        print(f"{prompt.splitlines()[-1][:60]!r}: {tokenizer.decode(continuation, skip_special_tokens=True)!r}",
+              flush=True)
         for name, treat in TREATMENTS.items():
             reference.treat = treat
             treated, _ = reference.forward(sequence[:-1], None, 0)
@@ -89,8 +91,12 @@ def main() -> int:
             counts[name][0] += int(same.sum())
             counts[name][1] += len(same)
             first[name] += int(same[0])
-        print(f"{prompt.splitlines()[-1][:60]!r}: {tokenizer.decode(continuation, skip_special_tokens=True)!r}",
-              flush=True)
+            if not same[0]:
+                row = logits[len(ids) - 1]
+                best, second = np.argsort(row)[::-1][:2]
+                print(f"  {name}: the first answer token changes; with float inputs its two best, "
+                      f"{tokenizer.decode([int(best)])!r} and {tokenizer.decode([int(second)])!r}, are "
+                      f"{row[best] - row[second]:.3f} apart")
     for name, (same, total) in counts.items():
         print(f"{name}: {same} of {total} next-token choices unchanged ({100 * same / total:.1f} %); "
               f"first answer token unchanged for {first[name]} of {len(PROMPTS)} prompts")
