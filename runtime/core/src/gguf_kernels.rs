@@ -400,11 +400,30 @@ impl Q8Rows {
         #[cfg(target_arch = "x86_64")]
         if std::is_x86_feature_detected!("avx2") {
             // SAFETY: the CPU has AVX2; the lengths are set above.
-            unsafe { q.quantise_avx2(x) };
+            unsafe { q.quantise_avx2::<false>(x, &mut []) };
             return q;
         }
         q.quantise_portable(x);
         q
+    }
+
+    /// `x'` of every value of `x`, written into `values` (resized), and each block's `s`: the
+    /// rounding as `quantise` and `dequantised` do it, without keeping the codes.
+    fn round_trip(x: &[f32], values: &mut Vec<f32>) -> Vec<f32> {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            let mut q = Q8Rows {
+                codes: Vec::new(),
+                scale_sum: vec![0.0; 2 * (x.len() / BLOCK)],
+            };
+            values.resize(x.len(), 0.0);
+            // SAFETY: the CPU has AVX2; `values` holds a value for each of `x`.
+            unsafe { q.quantise_avx2::<true>(x, values) };
+            return q.sums();
+        }
+        let q = Q8Rows::quantise(x);
+        *values = q.dequantised();
+        q.sums()
     }
 
     fn quantise_portable(&mut self, x: &[f32]) {
@@ -434,9 +453,12 @@ impl Q8Rows {
 
     /// `quantise_portable` in AVX2, with the same bits: `round_ps` to nearest rounds ties to even
     /// as the portable addition does, and the codes' sums are exact either way.
+    ///
+    /// With `VALUES` it writes each `x'` into `values` instead of the codes (`self.codes` is then
+    /// empty), the same bits as `dequantised`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
-    unsafe fn quantise_avx2(&mut self, x: &[f32]) {
+    unsafe fn quantise_avx2<const VALUES: bool>(&mut self, x: &[f32], values: &mut [f32]) {
         use std::arch::x86_64::*;
         let magnitude = _mm256_set1_ps(f32::from_bits(0x7fff_ffff));
         let infinity = _mm256_set1_ps(f32::INFINITY);
@@ -455,15 +477,16 @@ impl Q8Rows {
             let m = _mm_max_ps(m, _mm_movehl_ps(m, m));
             let amax = _mm_cvtss_f32(_mm_max_ss(m, _mm_shuffle_ps(m, m, 1)));
             let mut total = 0i32;
-            let out = self.codes.as_mut_ptr().add(b * BLOCK) as *mut __m256i;
+            let d = if finite { amax / 127.0 } else { f32::NAN };
+            let out = self.codes.as_mut_ptr().wrapping_add(b * BLOCK) as *mut __m256i;
+            let rounded_out = values.as_mut_ptr().wrapping_add(b * BLOCK);
             if amax > 0.0 && finite {
                 let inverse = _mm256_set1_ps(127.0 / amax);
-                let r: [__m256i; 4] = std::array::from_fn(|i| {
+                let rounded: [__m256; 4] = std::array::from_fn(|i| {
                     let scaled = _mm256_mul_ps(v[i], inverse);
-                    let rounded =
-                        _mm256_round_ps(scaled, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC);
-                    _mm256_cvtps_epi32(rounded)
+                    _mm256_round_ps(scaled, _MM_FROUND_TO_NEAREST_INT | _MM_FROUND_NO_EXC)
                 });
+                let r: [__m256i; 4] = std::array::from_fn(|i| _mm256_cvtps_epi32(rounded[i]));
                 let sum =
                     _mm256_add_epi32(_mm256_add_epi32(r[0], r[1]), _mm256_add_epi32(r[2], r[3]));
                 let sum = _mm_add_epi32(
@@ -472,15 +495,30 @@ impl Q8Rows {
                 );
                 let sum = _mm_add_epi32(sum, _mm_unpackhi_epi64(sum, sum));
                 total = _mm_cvtsi128_si32(_mm_add_epi32(sum, _mm_shuffle_epi32(sum, 1)));
-                let words = _mm256_packs_epi16(
-                    _mm256_packs_epi32(r[0], r[1]),
-                    _mm256_packs_epi32(r[2], r[3]),
-                );
-                _mm256_storeu_si256(out, _mm256_permutevar8x32_epi32(words, order));
+                if VALUES {
+                    // From the integers, not `rounded`: a code of 0 is +0 as in `dequantised`,
+                    // where rounding a small negative value gave -0.
+                    for (i, r) in r.iter().enumerate() {
+                        let code = _mm256_cvtepi32_ps(*r);
+                        let value = _mm256_mul_ps(_mm256_set1_ps(d), code);
+                        _mm256_storeu_ps(rounded_out.add(8 * i), value);
+                    }
+                } else {
+                    let words = _mm256_packs_epi16(
+                        _mm256_packs_epi32(r[0], r[1]),
+                        _mm256_packs_epi32(r[2], r[3]),
+                    );
+                    _mm256_storeu_si256(out, _mm256_permutevar8x32_epi32(words, order));
+                }
+            } else if VALUES {
+                // d · 0: zeros, or NaN for a block with a value that is not finite.
+                let zero = _mm256_mul_ps(_mm256_set1_ps(d), _mm256_setzero_ps());
+                for i in 0..4 {
+                    _mm256_storeu_ps(rounded_out.add(8 * i), zero);
+                }
             } else {
                 _mm256_storeu_si256(out, _mm256_setzero_si256());
             }
-            let d = if finite { amax / 127.0 } else { f32::NAN };
             *self.scale_sum.get_unchecked_mut(2 * b) = d;
             *self.scale_sum.get_unchecked_mut(2 * b + 1) = d * total as f32;
         }
@@ -541,13 +579,22 @@ impl Input {
                 rounded: None,
                 sums: block_sums(x),
             },
-            Activations::Q8_1 => {
+            Activations::Q8_1 if m == 1 && kernel.has_integer_products() => {
                 let q8 = Q8Rows::quantise(x);
-                let integer = m == 1 && kernel.has_integer_products();
                 Input {
-                    rounded: (!integer).then(|| q8.dequantised()),
+                    rounded: None,
                     sums: q8.sums(),
-                    q8: integer.then_some(q8),
+                    q8: Some(q8),
+                }
+            }
+            Activations::Q8_1 => {
+                // A prompt's rows are megabytes: the buffer is kept for the next call (`drop`).
+                let mut values = ROUNDED.take();
+                let sums = Q8Rows::round_trip(x, &mut values);
+                Input {
+                    q8: None,
+                    rounded: Some(values),
+                    sums,
                 }
             }
         }
@@ -561,6 +608,19 @@ impl Input {
             q8: self.q8.as_ref(),
         }
     }
+}
+
+impl Drop for Input {
+    fn drop(&mut self) {
+        if let Some(values) = self.rounded.take() {
+            ROUNDED.set(values);
+        }
+    }
+}
+
+thread_local! {
+    /// The rounded rows' buffer of the calls on this thread (`Input::prepare`).
+    static ROUNDED: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
 }
 
 /// `y`'s storage, written by the pool's tasks column range by column range.
@@ -1278,8 +1338,18 @@ mod tests {
         portable.quantise_portable(&x);
         let detected = Q8Rows::quantise(&x);
         assert_eq!(detected.codes, portable.codes);
-        let bits = |q: &Q8Rows| q.scale_sum.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
-        assert_eq!(bits(&detected), bits(&portable));
+        let differ = |a: &[f32], b: &[f32]| {
+            assert_eq!(a.len(), b.len());
+            a.iter()
+                .zip(b)
+                .filter(|(a, b)| a.to_bits() != b.to_bits())
+                .count()
+        };
+        assert_eq!(differ(&detected.scale_sum, &portable.scale_sum), 0);
+        let mut values = vec![7.0; 5];
+        let sums = Q8Rows::round_trip(&x, &mut values);
+        assert_eq!(differ(&values, &portable.dequantised()), 0, "values");
+        assert_eq!(differ(&sums, &portable.sums()), 0, "sums");
     }
 
     /// With Q8_1 activations every kernel computes the Q4_1 product of the rounded input, and
