@@ -524,6 +524,7 @@ impl Q8Rows {
         }
     }
 
+    #[cfg(test)]
     fn scale(&self, block: usize) -> f32 {
         self.scale_sum[2 * block]
     }
@@ -901,57 +902,71 @@ unsafe fn dot_pair_q8_avx2(
     let (mut acc_a, mut acc_b) = (_mm256_setzero_ps(), _mm256_setzero_ps());
     // Lanes 1 and 3: the pairs' first and second blocks' `m · s`.
     let (mut offset_a, mut offset_b) = (_mm_setzero_ps(), _mm_setzero_ps());
-    let xp = q8.codes.as_ptr();
+    // One pair of blocks of both rows: `x` their 64 input codes, `xs` their [d, s, d, s], `codes`
+    // and `sm` pointers to each row's 32 code bytes and [d, m, d, m].
+    macro_rules! pair {
+        ($x:expr, $xs:expr, $codes_a:expr, $sm_a:expr, $codes_b:expr, $sm_b:expr) => {{
+            let x: *const i8 = $x;
+            let at =
+                |half: usize, block: usize| x.add(block * BLOCK + half * LANES) as *const __m128i;
+            let x_low = _mm256_loadu2_m128i(at(0, 1), at(0, 0));
+            let x_high = _mm256_loadu2_m128i(at(1, 1), at(1, 0));
+            let xs = _mm_loadu_ps($xs);
+            for (codes, sm, acc, offset) in [
+                ($codes_a, $sm_a, &mut acc_a, &mut offset_a),
+                ($codes_b, $sm_b, &mut acc_b, &mut offset_b),
+            ] {
+                let codes: *const u8 = codes;
+                let raw = _mm256_loadu_si256(codes as *const __m256i);
+                let low = _mm256_and_si256(raw, nibble);
+                let high = _mm256_and_si256(_mm256_srli_epi16(raw, 4), nibble);
+                // Codes are at most 15 and |x codes| at most 127: no sum here saturates (≤ 7620).
+                let pairs = _mm256_add_epi16(
+                    _mm256_maddubs_epi16(low, x_low),
+                    _mm256_maddubs_epi16(high, x_high),
+                );
+                let fours = _mm256_cvtepi32_ps(_mm256_madd_epi16(pairs, ones));
+                let products = _mm_mul_ps(_mm_loadu_ps(sm), xs);
+                let scale = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(products), spread);
+                *acc = _mm256_fmadd_ps(scale, fours, *acc);
+                *offset = _mm_add_ps(*offset, products);
+            }
+        }};
+    }
     let mut b = 0;
     while b + 1 < blocks {
-        let at = |block: usize, half: usize| xp.add(block * BLOCK + half * LANES) as *const __m128i;
-        let x_low = _mm256_loadu2_m128i(at(b + 1, 0), at(b, 0));
-        let x_high = _mm256_loadu2_m128i(at(b + 1, 1), at(b, 1));
-        let xs = _mm_loadu_ps(q8.scale_sum.as_ptr().add(2 * b));
-        for (codes, sm, acc, offset) in [
-            (codes_a, sm_a, &mut acc_a, &mut offset_a),
-            (codes_b, sm_b, &mut acc_b, &mut offset_b),
-        ] {
-            let raw = _mm256_loadu_si256(codes.as_ptr().add(b * BLOCK / 2) as *const __m256i);
-            let low = _mm256_and_si256(raw, nibble);
-            let high = _mm256_and_si256(_mm256_srli_epi16(raw, 4), nibble);
-            // Codes are at most 15 and |x codes| at most 127: no sum here saturates (≤ 7620).
-            let pairs = _mm256_add_epi16(
-                _mm256_maddubs_epi16(low, x_low),
-                _mm256_maddubs_epi16(high, x_high),
-            );
-            let fours = _mm256_cvtepi32_ps(_mm256_madd_epi16(pairs, ones));
-            let products = _mm_mul_ps(_mm_loadu_ps(sm.as_ptr().add(2 * b)), xs);
-            let scale = _mm256_permutevar8x32_ps(_mm256_castps128_ps256(products), spread);
-            *acc = _mm256_fmadd_ps(scale, fours, *acc);
-            *offset = _mm_add_ps(*offset, products);
-        }
+        pair!(
+            q8.codes.as_ptr().add(b * BLOCK),
+            q8.scale_sum.as_ptr().add(2 * b),
+            codes_a.as_ptr().add(b * BLOCK / 2),
+            sm_a.as_ptr().add(2 * b),
+            codes_b.as_ptr().add(b * BLOCK / 2),
+            sm_b.as_ptr().add(2 * b)
+        );
         b += 2;
     }
     if b < blocks {
-        // The unpaired last block, in lanes 0 – 3 and place 0.
-        let x_low = _mm_loadu_si128(xp.add(b * BLOCK) as *const __m128i);
-        let x_high = _mm_loadu_si128(xp.add(b * BLOCK + LANES) as *const __m128i);
-        let nibble = _mm_set1_epi8(0x0f);
-        let (dx, s) = (q8.scale(b), *q8.scale_sum.get_unchecked(2 * b + 1));
-        for (codes, sm, acc, offset) in [
-            (codes_a, sm_a, &mut acc_a, &mut offset_a),
-            (codes_b, sm_b, &mut acc_b, &mut offset_b),
-        ] {
-            let raw = _mm_loadu_si128(codes.as_ptr().add(b * BLOCK / 2) as *const __m128i);
-            let low = _mm_and_si128(raw, nibble);
-            let high = _mm_and_si128(_mm_srli_epi16(raw, 4), nibble);
-            let pairs = _mm_add_epi16(
-                _mm_maddubs_epi16(low, x_low),
-                _mm_maddubs_epi16(high, x_high),
-            );
-            let fours = _mm_cvtepi32_ps(_mm_madd_epi16(pairs, _mm_set1_epi16(1)));
-            let scale = _mm_set1_ps(*sm.get_unchecked(2 * b) * dx);
-            let first = _mm_fmadd_ps(scale, fours, _mm256_castps256_ps128(*acc));
-            *acc = _mm256_insertf128_ps(*acc, first, 0);
-            let m_s = _mm_set_ps(0.0, 0.0, *sm.get_unchecked(2 * b + 1) * s, 0.0);
-            *offset = _mm_add_ps(*offset, m_s);
-        }
+        // The unpaired last block (place 0), paired with a block of zeros: its codes and scales
+        // are 0, so it adds 0 to lanes 4 – 7 and to the second place's minimum.
+        let mut x = [0i8; 2 * BLOCK];
+        x[..BLOCK].copy_from_slice(&q8.codes[b * BLOCK..]);
+        let mut xs = [0.0f32; 4];
+        xs[..2].copy_from_slice(&q8.scale_sum[2 * b..]);
+        let padded = |codes: &[u8], sm: &[f32]| {
+            let (mut c, mut d) = ([0u8; BLOCK], [0.0f32; 4]);
+            c[..BLOCK / 2].copy_from_slice(&codes[b * BLOCK / 2..]);
+            d[..2].copy_from_slice(&sm[2 * b..]);
+            (c, d)
+        };
+        let ((ca, da), (cb, db)) = (padded(codes_a, sm_a), padded(codes_b, sm_b));
+        pair!(
+            x.as_ptr(),
+            xs.as_ptr(),
+            ca.as_ptr(),
+            da.as_ptr(),
+            cb.as_ptr(),
+            db.as_ptr()
+        );
     }
     let total = |acc, offset: __m128| {
         let places = _mm_add_ss(
@@ -1226,9 +1241,10 @@ mod tests {
         y
     }
 
+    /// The kernel's products of one layer, its input prepared as `compute_checked` prepares it.
     fn run(
         kernel: Kernel,
-        format: Format,
+        (format, activations): (Format, Activations),
         (codes, sm, x): (&[u8], &[f32], &[f32]),
         m: usize,
         k: usize,
@@ -1240,33 +1256,7 @@ mod tests {
             scale_min: sm,
             blocks: k / BLOCK,
         };
-        let sums = block_sums(x);
-        let mut y = vec![0.0; m * n];
-        let rows = Rows {
-            x,
-            sums: &sums,
-            m,
-            q8: None,
-        };
-        kernel.columns(&w, &rows, 0..n, &mut y, &mut Vec::new());
-        y
-    }
-
-    /// `run` with Q8_1 activations, as `compute_checked` prepares them.
-    fn run_q8(
-        kernel: Kernel,
-        (codes, sm, x): (&[u8], &[f32], &[f32]),
-        m: usize,
-        k: usize,
-        n: usize,
-    ) -> Vec<f32> {
-        let w = Weights {
-            format: Format::Q4_1,
-            codes,
-            scale_min: sm,
-            blocks: k / BLOCK,
-        };
-        let input = Input::prepare(x, m, Activations::Q8_1, kernel);
+        let input = Input::prepare(x, m, activations, kernel);
         let mut y = vec![0.0; m * n];
         kernel.columns(&w, &input.rows(x, m), 0..n, &mut y, &mut Vec::new());
         y
@@ -1361,9 +1351,23 @@ mod tests {
             let (codes, sm, x) = layer(Format::Q4_1, m, k, n);
             let rounded = q8_1_round_trip(&x);
             let want = reference(Format::Q4_1, (&codes, &sm, &rounded), m, k, n);
-            let portable = run_q8(Kernel::Portable, (&codes, &sm, &x), m, k, n);
+            let portable = run(
+                Kernel::Portable,
+                (Format::Q4_1, Activations::Q8_1),
+                (&codes, &sm, &x),
+                m,
+                k,
+                n,
+            );
             for kernel in kernels() {
-                let got = run_q8(kernel, (&codes, &sm, &x), m, k, n);
+                let got = run(
+                    kernel,
+                    (Format::Q4_1, Activations::Q8_1),
+                    (&codes, &sm, &x),
+                    m,
+                    k,
+                    n,
+                );
                 for (g, w) in got.iter().zip(&want) {
                     assert!(
                         (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
@@ -1417,7 +1421,14 @@ mod tests {
             for m in [1, 3] {
                 let (codes, sm, x) = layer(format, m, k, n);
                 let want = reference(format, (&codes, &sm, &x), m, k, n);
-                let got = run(kernel, format, (&codes, &sm, &x), m, k, n);
+                let got = run(
+                    kernel,
+                    (format, Activations::F32),
+                    (&codes, &sm, &x),
+                    m,
+                    k,
+                    n,
+                );
                 for (g, w) in got.iter().zip(&want) {
                     assert!(
                         (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
@@ -1435,16 +1446,44 @@ mod tests {
         let (m, k, n) = (2, 64, 5);
         for format in FORMATS {
             let (codes, sm, x) = layer(format, m, k, n);
-            let portable = run(Kernel::Portable, format, (&codes, &sm, &x), m, k, n);
-            let one_row = run(Kernel::Portable, format, (&codes, &sm, &x[..k]), 1, k, n);
+            let portable = run(
+                Kernel::Portable,
+                (format, Activations::F32),
+                (&codes, &sm, &x),
+                m,
+                k,
+                n,
+            );
+            let one_row = run(
+                Kernel::Portable,
+                (format, Activations::F32),
+                (&codes, &sm, &x[..k]),
+                1,
+                k,
+                n,
+            );
             #[cfg(target_arch = "x86_64")]
             let fused = kernels().into_iter().filter(|k| *k != Kernel::Unfused);
             #[cfg(not(target_arch = "x86_64"))]
             let fused = kernels().into_iter();
             for kernel in fused {
-                let several = run(kernel, format, (&codes, &sm, &x), m, k, n);
+                let several = run(
+                    kernel,
+                    (format, Activations::F32),
+                    (&codes, &sm, &x),
+                    m,
+                    k,
+                    n,
+                );
                 assert_eq!(several, portable, "{kernel:?}, {format:?}");
-                let one = run(kernel, format, (&codes, &sm, &x[..k]), 1, k, n);
+                let one = run(
+                    kernel,
+                    (format, Activations::F32),
+                    (&codes, &sm, &x[..k]),
+                    1,
+                    k,
+                    n,
+                );
                 assert_eq!(one, one_row, "{kernel:?}, {format:?}");
             }
         }
