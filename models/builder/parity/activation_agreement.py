@@ -43,20 +43,6 @@ PROMPTS = [
 ]
 
 
-class Treated(GgufReference):
-    """The reference with its Q4_1 layers' inputs rounded by ``treat``."""
-
-    def __init__(self, gguf_path: Path):
-        super().__init__(gguf_path, q4_activations="q8_1")
-        self.q4_layers = set(self.rounded_inputs)
-        self.treat = None
-
-    def _linear(self, x, name):
-        if self.treat is not None and name in self.q4_layers:
-            x = self.treat(x)
-        return x @ self.w[name].T
-
-
 TREATMENTS = {
     "q8_1": smollm.q8_1_round_trip,
     "f16": lambda x: x.astype(np.float16).astype(np.float32),
@@ -72,12 +58,12 @@ def main() -> int:
     from tokenizers import Tokenizer
 
     tokenizer = Tokenizer.from_file(str(args.tokenizer))
-    reference = Treated(args.gguf)
+    reference = GgufReference(args.gguf)
     counts = {name: [0, 0] for name in TREATMENTS}
     first = {name: 0 for name in TREATMENTS}
     for prompt in PROMPTS:
         ids = tokenizer.encode(chat_prompt(prompt), add_special_tokens=False).ids
-        reference.treat = None
+        reference.round_inputs = None
         continuation = reference.greedy(ids, args.new, {0, 2})
         sequence = ids + continuation
         logits, _ = reference.forward(sequence[:-1], None, 0)
@@ -85,7 +71,7 @@ def main() -> int:
         print(f"{prompt.splitlines()[-1][:60]!r}: {tokenizer.decode(continuation, skip_special_tokens=True)!r}",
               flush=True)
         for name, treat in TREATMENTS.items():
-            reference.treat = treat
+            reference.round_inputs = treat
             treated, _ = reference.forward(sequence[:-1], None, 0)
             same = np.argmax(treated[len(ids) - 1:], axis=-1) == base
             counts[name][0] += int(same.sum())

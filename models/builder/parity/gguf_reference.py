@@ -38,8 +38,9 @@ class GgufReference:
         reader = gguf.GGUFReader(str(gguf_path))
         self.config = smollm.read_config(reader)
         self.w = smollm.dequantised_tensors(reader)
-        self.rounded_inputs = {t.name for t in reader.tensors if q4_activations == "q8_1"
-                               and t.tensor_type == gguf.GGMLQuantizationType.Q4_1}
+        self.q4_layers = {t.name for t in reader.tensors if t.tensor_type == gguf.GGMLQuantizationType.Q4_1}
+        # What the Q4_1 layers' inputs go through first (None: nothing).
+        self.round_inputs = smollm.q8_1_round_trip if q4_activations == "q8_1" else None
         c = self.config
         exponents = np.arange(0, c.head_dim, 2, dtype=np.float64) / c.head_dim
         self.inv_freq = (1.0 / (c.rope_base ** exponents)).astype(np.float32)
@@ -69,8 +70,8 @@ class GgufReference:
         return out
 
     def _linear(self, x: np.ndarray, name: str) -> np.ndarray:
-        if name in self.rounded_inputs:
-            x = smollm.q8_1_round_trip(x)
+        if self.round_inputs is not None and name in self.q4_layers:
+            x = self.round_inputs(x)
         return x @ self.w[name].T
 
     def forward(self, tokens: list[int], cache: list | None, start: int) -> tuple[np.ndarray, list]:
