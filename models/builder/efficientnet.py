@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import onnx
 
-from .onnx_graph import GraphBuilder
+from .onnx_graph import STEM, GraphBuilder
 
 BN_EPS = 1e-3
 INPUT_SIZE = 224
@@ -164,6 +164,34 @@ def build_tokens_graph(state: dict) -> onnx.ModelProto:
     tokens = conv.g.op("Transpose", [flat], name="grid_to_tokens", perm=[0, 2, 1])
     conv.g.output(tokens, "tokens", "float32", ["batch", 49, channels])
     return conv.g.model(doc="EfficientNet-Lite0 ImageNet feature grid as tokens (aeronav builder)")
+
+
+# Where the tokens graph is cut into a stem and a trunk: the output of block 7, at 14 x 14. The
+# layers before it hold the largest activations (up to 96 x 112 x 112 floats per image); after it
+# they are small enough that six images' take about one image's stem memory, and on two threads one
+# image leaves them part idle. Earlier cuts ran faster in a batch but needed more memory
+# (bench/README.md, "Session 18").
+STEM_CUT = "_blocks.7.skip_out"
+
+
+def check_split(tokens_path: Path, stem_path: Path, trunk_path: Path) -> dict:
+    """The stem then the trunk must give the tokens graph's tokens bit for bit, for the photographs
+    one per stem call and the trunk over all of them, as aeronav runs them."""
+    import onnxruntime as ort
+
+    options = ort.SessionOptions()
+    options.intra_op_num_threads = 2
+    batch, _ = photo_batch()
+    open_ = lambda p: ort.InferenceSession(str(p), options, providers=["CPUExecutionProvider"])  # noqa: E731
+    whole, stem, trunk = open_(tokens_path), open_(stem_path), open_(trunk_path)
+    expected = np.concatenate([whole.run(["tokens"], {"pixel_values": batch[i:i + 1]})[0] for i in range(len(batch))])
+    stems = np.concatenate([stem.run([STEM], {"pixel_values": batch[i:i + 1]})[0] for i in range(len(batch))])
+    found = trunk.run(["tokens"], {STEM: stems})[0]
+    if found.shape != expected.shape or not np.array_equal(found, expected):
+        gap = float(np.abs(found - expected).max()) if found.shape == expected.shape else float("inf")
+        raise EfficientNetError(f"stem + trunk differ from the tokens graph (max |difference| {gap:.3e}, "
+                                f"shapes {found.shape} and {expected.shape}): expected the same bits")
+    return {"cut": STEM_CUT, "stem_shape": list(stems.shape), "images": len(batch), "bit_identical": True}
 
 
 def build_classifier_graph(state: dict, fold: bool = True) -> tuple[onnx.ModelProto, list[str]]:

@@ -8,6 +8,8 @@ from __future__ import annotations
 
 import numpy as np
 import onnx
+import onnx.shape_inference
+import onnx.utils
 from onnx import TensorProto, helper, numpy_helper
 
 # Opset 17 needs IR >= 8; ONNX Runtime 1.31 reads both (the MiniLM source graph is IR 10 / opset 17).
@@ -107,3 +109,39 @@ def value_info_spec(value: onnx.ValueInfoProto) -> dict:
         else:
             dims.append("?")
     return {"name": value.name, "dtype": ONNX_TO_DTYPE[tensor.elem_type], "shape": dims}
+
+
+# The tensor between the two parts of a split vision graph (the roles `vision_stem` and
+# `vision_trunk`, models/README.md).
+STEM = "stem"
+
+
+def split_graph(model: onnx.ModelProto, at: str, first_input: str = "pixel_values",
+                last_output: str = "tokens") -> tuple[onnx.ModelProto, onnx.ModelProto]:
+    """``model`` as two graphs: ``first_input`` -> ``stem`` (the tensor ``at``, renamed) and
+    ``stem`` -> ``last_output``. Every node is in exactly one of them, unchanged."""
+    consumers = [n.name for n in model.graph.node if at in n.input]
+    if len(consumers) != 1:
+        raise ValueError(f"cut tensor {at!r} has consumers {consumers}: expected exactly one, "
+                         "so that no later node reads the stem's other tensors")
+    extractor = onnx.utils.Extractor(onnx.shape_inference.infer_shapes(model))
+    stem = extractor.extract_model([first_input], [at])
+    trunk = extractor.extract_model([at], [last_output])
+    if len(stem.graph.node) + len(trunk.graph.node) != len(model.graph.node):
+        raise ValueError(f"cutting at {at!r} does not split the graph's {len(model.graph.node)} nodes in two")
+    for part, layers in ((stem, f"up to {at}"), (trunk, f"after {at}")):
+        for node in part.graph.node:
+            node.input[:] = [STEM if i == at else i for i in node.input]
+            node.output[:] = [STEM if o == at else o for o in node.output]
+        for value in list(part.graph.input) + list(part.graph.output):
+            if value.name == at:
+                value.name = STEM
+                value.type.tensor_type.shape.dim[0].dim_param = "batch"
+        # The extractor keeps the inferred shape of every inner tensor; the graphs need none.
+        del part.graph.value_info[:]
+        del part.opset_import[:]
+        part.opset_import.extend(model.opset_import)
+        part.ir_version, part.producer_name = model.ir_version, model.producer_name
+        part.doc_string = f"{model.doc_string}: its layers {layers}"
+        onnx.checker.check_model(part)
+    return stem, trunk

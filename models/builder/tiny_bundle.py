@@ -20,12 +20,15 @@ import onnx
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from builder import manifest as mf  # noqa: E402
 from builder.navigator import add_navigator  # noqa: E402
-from builder.onnx_graph import GraphBuilder, value_info_spec  # noqa: E402
+from builder.onnx_graph import GraphBuilder, split_graph, value_info_spec  # noqa: E402
 from builder.trainable import GRAPHS, Dims, Weights, linear  # noqa: E402
 
 DIMS = Dims(model=16, vision=24, text=16, max_steps=64)
 IMAGE = 32   # input side of the tiny vision graph
 PATCH = 8    # 32 / 8 = 4 × 4 = 16 tokens
+
+
+TINY_STEM_CUT = "patch_relu"  # the tiny vision graph's split (vision_stem, vision_trunk) after it
 
 
 def vision(w: Weights) -> onnx.ModelProto:
@@ -35,7 +38,7 @@ def vision(w: Weights) -> onnx.ModelProto:
                          g.weight("patch.bias", w.normal(DIMS.vision, scale=0.1))],
                 name="patch", kernel_shape=[PATCH, PATCH], strides=[PATCH, PATCH])
     grid = IMAGE // PATCH
-    flat = g.op("Reshape", [g.op("Relu", [conv]), g.const([0, DIMS.vision, grid * grid])])
+    flat = g.op("Reshape", [g.op("Relu", [conv], name=TINY_STEM_CUT), g.const([0, DIMS.vision, grid * grid])])
     tokens = g.op("Transpose", [flat], perm=[0, 2, 1])
     g.output(tokens, "tokens", "float32", ["batch", grid * grid, DIMS.vision])
     return g.model(doc="tiny vision: 8×8 patches → 16 tokens of width 24")
@@ -104,8 +107,12 @@ def build(out: Path, seed: int) -> None:
         "tiny", f"Random-weight graphs with the default bundle's role contracts (seed {seed}); for tests only.", out)
     tok = text_tokenizer()
     (out / "text_tokenizer.json").write_text(json.dumps(tok, indent=1, sort_keys=True))
-    save_graph(manifest, out, "vision", vision(w),
-               preprocess=mf.image_preprocess(IMAGE, IMAGE, [127.0] * 3, [128.0] * 3))
+    preprocess = mf.image_preprocess(IMAGE, IMAGE, [127.0] * 3, [128.0] * 3)
+    whole = vision(w)
+    save_graph(manifest, out, "vision", whole, preprocess=preprocess)
+    stem, trunk = split_graph(whole, TINY_STEM_CUT + "_out")
+    save_graph(manifest, out, "vision_stem", stem, preprocess=preprocess)
+    save_graph(manifest, out, "vision_trunk", trunk)
     save_graph(manifest, out, "text_encoder", text_encoder(w, len(tok["model"]["vocab"])))
     for role, make in GRAPHS:
         save_graph(manifest, out, role, make(w, DIMS))

@@ -73,7 +73,7 @@ fn verify_passes_on_the_tiny_bundle() {
     let out = verify(&tiny_bundle());
     assert!(out.status.success(), "stderr: {}", stderr(&out));
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(stdout.contains("OK (7 graphs"), "{stdout}");
+    assert!(stdout.contains("OK (9 graphs"), "{stdout}");
 }
 
 #[test]
@@ -394,7 +394,7 @@ fn inspect_lists_roles_and_contracts_as_json() {
         serde_json::json!(["batch", 3, 32, 32])
     );
     assert!(vision["bytes"].as_u64().unwrap() > 1000);
-    assert_eq!(graphs.len(), 7);
+    assert_eq!(graphs.len(), 9);
 }
 
 /// A copy of the tiny bundle whose `sta.onnx` is replaced by `bytes`, re-pinned so that the file
@@ -461,7 +461,7 @@ fn verify_lists_every_graph_tokenizer_and_plugin_with_its_sha256() {
         serde_json::from_str(&std::fs::read_to_string(tmp.path().join("manifest.json")).unwrap())
             .unwrap();
     let graphs = manifest["graphs"].as_object().unwrap();
-    assert_eq!(graphs.len(), 7);
+    assert_eq!(graphs.len(), 9);
     for (role, g) in graphs {
         let line = format!(
             "graph {role}: {} sha256 {}: sha256 pinned and matching, loaded and checked",
@@ -502,7 +502,7 @@ fn verify_lists_every_graph_tokenizer_and_plugin_with_its_sha256() {
         );
         assert!(line.contains(&library), "{line}");
     }
-    assert!(stdout.contains("OK (7 graphs"), "{stdout}");
+    assert!(stdout.contains("OK (9 graphs"), "{stdout}");
 
     // A wrong pin: the plugin line says so, and the library is never loaded.
     edit_manifest(tmp.path(), |m| {

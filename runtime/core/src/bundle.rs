@@ -49,6 +49,8 @@ pub fn pipeline_roles(pipeline: &str, decoder: bool) -> BTreeSet<String> {
         "aerialvla" => &[
             "vision",
             "map_vision",
+            "vision_stem",
+            "vision_trunk",
             "projector",
             "sta",
             "text_encoder",
@@ -836,6 +838,10 @@ pub(crate) fn open_session(
         .map_err(|e| Error::ort(ctx(), e))?
         .with_operators(crate::gguf_kernels::domain().map_err(|e| Error::ort(ctx(), e))?)
         .map_err(|e| Error::ort(ctx(), e))?;
+    // The environment's one CPU arena (`ort_env::register_shared_arena`) instead of one per session.
+    builder = builder
+        .with_env_allocators()
+        .map_err(|e| Error::ort(ctx(), e))?;
     // Sessions share the environment's pool of `SHARED_POOL_THREADS`; one that asks for another
     // count gets a pool of its own (with the thread counts set above).
     if intra_threads != ort_env::SHARED_POOL_THREADS {
@@ -1019,7 +1025,7 @@ mod tests {
             .unwrap()
             .load(&LoadOptions::default())
             .unwrap();
-        assert_eq!(all.graphs.len(), 7);
+        assert_eq!(all.graphs.len(), 9);
     }
 
     #[test]

@@ -91,6 +91,21 @@ pub const ROLES: &[RoleContract] = &[
         outputs: IMAGE_ENCODER_OUT,
     },
     RoleContract {
+        role: "vision_stem",
+        purpose:
+            "the vision graph's first layers: pixels → their features [batch, C, H, W], run one \
+                  image per call (where the activations are largest)",
+        inputs: IMAGE_ENCODER_IN,
+        outputs: &[req("stem", F32, 4)],
+    },
+    RoleContract {
+        role: "vision_trunk",
+        purpose: "the rest of the vision graph: the stem's features → tokens, run over all of a \
+                  step's map images at once",
+        inputs: &[req("stem", F32, 4)],
+        outputs: IMAGE_ENCODER_OUT,
+    },
+    RoleContract {
         role: "projector",
         purpose: "visual tokens → model-width embeddings",
         inputs: &[req("features", F32, 3)],

@@ -14,7 +14,10 @@ use crate::tensor::{Tensor, TensorData};
 
 /// Encodes images with a vision-role graph and, when given, the projector.
 pub struct VisionEncoder {
+    /// The whole vision graph, or its stem when `trunk` is set.
     vision: Arc<LoadedGraph>,
+    /// The rest of a split vision graph ([`VisionEncoder::split`]), run once per batch.
+    trunk: Option<Arc<LoadedGraph>>,
     projector: Option<Arc<LoadedGraph>>,
     preprocess: ImagePreprocess,
     pixels: Vec<f32>,
@@ -34,6 +37,7 @@ impl VisionEncoder {
         })?;
         Ok(VisionEncoder {
             vision,
+            trunk: None,
             projector: if projector {
                 Some(bundle.graph("projector")?)
             } else {
@@ -43,6 +47,23 @@ impl VisionEncoder {
             pixels: Vec::new(),
             images_per_call: usize::MAX,
         })
+    }
+
+    /// Encodes with the vision graph in two parts: `vision_stem` on at most `images_per_call`
+    /// images per call, then `vision_trunk` once on all of a batch's stem features. The stem's
+    /// high-resolution activations are most of the graph's memory, and the trunk's small late
+    /// layers are where one image leaves the two threads idle, so a batch takes about the time
+    /// of one call for all of it at the memory of one image per call. The tokens are the
+    /// whole graph's bit for bit (`tests/tests/vision_split.rs`).
+    pub fn split(bundle: &LoadedBundle, projector: bool) -> Result<VisionEncoder> {
+        let mut encoder = VisionEncoder::new(bundle, "vision_stem", projector)?;
+        encoder.trunk = Some(bundle.graph("vision_trunk")?);
+        Ok(encoder)
+    }
+
+    /// Whether this encoder runs a split vision graph ([`Self::split`]).
+    pub fn is_split(&self) -> bool {
+        self.trunk.is_some()
     }
 
     /// Limits how many images one vision call encodes (at least 1); [`Self::encode_batch`]
@@ -65,28 +86,70 @@ impl VisionEncoder {
     /// Tokens [n, tokens, dim] of n images, in calls of at most `images_per_call` images, then
     /// through the projector as one batch.
     pub fn encode_batch(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
-        let mut tokens: Option<Tensor> = None;
-        for chunk in images.chunks(self.images_per_call) {
-            let part = self.run_vision(chunk)?;
-            tokens = Some(match tokens {
-                // Room for every image's tokens at once, so that the later calls only append.
-                None => reserve_images(part, images.len()),
-                Some(all) => append_images(all, part)?,
+        let first = self.first_part(images, None)?;
+        self.finish(first)
+    }
+
+    /// The stem's features [n, C, H, W] of n images, in calls of at most `images_per_call`,
+    /// after `before`'s (the stems of earlier images, to be finished in one batch with these).
+    /// Only for a split encoder ([`Self::split`]).
+    pub fn stems(&mut self, images: &[ImageView<'_>], before: Option<Tensor>) -> Result<Tensor> {
+        if self.trunk.is_none() {
+            return Err(Error::InvalidInput {
+                what: "vision encoder".into(),
+                expected: "the split vision graph (`vision_stem`, `vision_trunk`) for stems".into(),
+                found: format!("the whole graph `{}`", self.vision.role),
             });
         }
-        let tokens = tokens.ok_or_else(|| Error::InvalidInput {
+        self.first_part(images, before)
+    }
+
+    /// Tokens of the images whose [`Self::stems`] these are: the trunk over all of them in one
+    /// call, then the projector.
+    pub fn finish_stems(&mut self, stems: Tensor) -> Result<Tensor> {
+        self.finish(stems)
+    }
+
+    /// The first graph's output for `images` (tokens, or a split encoder's stems), appended to
+    /// `before`.
+    fn first_part(&mut self, images: &[ImageView<'_>], before: Option<Tensor>) -> Result<Tensor> {
+        let name = match self.trunk {
+            Some(_) => "stem",
+            None => "tokens",
+        };
+        // Room for every image's outputs at once, so that the later calls only append.
+        let mut outputs = before.map(|b| {
+            let n = b.shape.first().copied().unwrap_or(0);
+            reserve_images(b, n + images.len())
+        });
+        for chunk in images.chunks(self.images_per_call) {
+            let part = self.run_vision(chunk, name)?;
+            outputs = Some(match outputs {
+                None => reserve_images(part, images.len()),
+                Some(all) => append_images(all, part, name)?,
+            });
+        }
+        outputs.ok_or_else(|| Error::InvalidInput {
             what: "images to encode".into(),
             expected: "at least one image".into(),
             found: "none".into(),
-        })?;
+        })
+    }
+
+    /// Tokens from the first graph's output: through the trunk when split, then the projector.
+    fn finish(&mut self, first: Tensor) -> Result<Tensor> {
+        let tokens = match &self.trunk {
+            None => first,
+            Some(trunk) => take(trunk.run(&[("stem", &first)])?, "tokens")?,
+        };
         match &self.projector {
             None => Ok(tokens),
             Some(p) => take(p.run(&[("features", &tokens)])?, "embeddings"),
         }
     }
 
-    /// The vision graph's tokens [n, tokens, dim] of n images, in one call.
-    fn run_vision(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
+    /// The vision graph's (or the stem's) output `name` for n images, in one call.
+    fn run_vision(&mut self, images: &[ImageView<'_>], name: &str) -> Result<Tensor> {
         let (w, h) = (
             self.preprocess.width as usize,
             self.preprocess.height as usize,
@@ -102,11 +165,11 @@ impl VisionEncoder {
         if let crate::tensor::TensorData::F32(v) = pixels.data {
             self.pixels = v;
         }
-        take(result?, "tokens")
+        take(result?, name)
     }
 }
 
-/// `first` [n, tokens, d] with capacity for `total` images.
+/// `first` [n, …] with capacity for `total` images.
 fn reserve_images(mut first: Tensor, total: usize) -> Tensor {
     let n = first.shape.first().copied().unwrap_or(0);
     if let TensorData::F32(v) = &mut first.data {
@@ -117,19 +180,21 @@ fn reserve_images(mut first: Tensor, total: usize) -> Tensor {
     first
 }
 
-/// `all` [n, tokens, d] followed by `more` [m, tokens, d], as [n + m, tokens, d].
-fn append_images(mut all: Tensor, more: Tensor) -> Result<Tensor> {
+/// `all` [n, …] followed by `more` [m, …] (output `name` of two calls), as [n + m, …].
+fn append_images(mut all: Tensor, more: Tensor, name: &str) -> Result<Tensor> {
     let (a, b) = (all.shape.clone(), more.shape.clone());
     match (&mut all.data, &more.data) {
-        (TensorData::F32(x), TensorData::F32(y)) if a.len() == 3 && a[1..] == b[1..] => {
+        (TensorData::F32(x), TensorData::F32(y))
+            if a.len() >= 2 && a.len() == b.len() && a[1..] == b[1..] =>
+        {
             x.extend_from_slice(y);
             all.shape[0] += b[0];
             Ok(all)
         }
         _ => Err(Error::Ort {
-            context: "reading the vision graph's `tokens`".into(),
+            context: format!("reading the vision graph's `{name}`"),
             message: format!(
-                "expected f32 [n, tokens, d] from every call with the same tokens and d, found {a:?} then {b:?}"
+                "expected f32 [n, …] from every call with the same sizes after n, found {a:?} then {b:?}"
             ),
         }),
     }

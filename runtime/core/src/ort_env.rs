@@ -142,6 +142,7 @@ pub fn runtime(explicit: Option<&Path>) -> Result<&'static Runtime> {
         .with_global_thread_pool(pool)
         .build()
         .map_err(|e| Error::ort("creating the ONNX Runtime environment", e))?;
+    register_shared_arena(&environment)?;
     let version = library_version(&path).unwrap_or_else(|| "unknown".into());
     Ok(RUNTIME.get_or_init(|| Runtime {
         environment,
@@ -149,6 +150,33 @@ pub fn runtime(explicit: Option<&Path>) -> Result<&'static Runtime> {
         source,
         version,
     }))
+}
+
+/// Gives the environment one CPU arena that every session uses (`session.use_env_allocators`,
+/// set in `bundle::open_session`). With an arena per session, each keeps the memory of its own
+/// largest run; the graphs of a step run one after another, so one arena can lend the same
+/// memory to each in turn. That is what lets the split vision graph's trunk run the map's images
+/// as one batch without adding its activations to the stem's (bench/README.md, "Session 18").
+fn register_shared_arena(environment: &ort::environment::Environment) -> Result<()> {
+    use ort::AsPointer;
+    let context = "creating the CPU arena that ONNX Runtime's sessions share";
+    let info = ort::memory::MemoryInfo::new(
+        ort::memory::AllocationDevice::CPU,
+        0,
+        ort::memory::AllocatorType::Arena,
+        ort::memory::MemoryType::Default,
+    )
+    .map_err(|e| Error::ort(context, e))?;
+    // SAFETY: both pointers are live handles of the ort crate; a null arena configuration asks
+    // for ONNX Runtime's default one. The environment keeps the allocator until it is released.
+    unsafe {
+        ort::Error::result_from_status((ort::api().CreateAndRegisterAllocator)(
+            environment.ptr().cast_mut(),
+            info.ptr(),
+            std::ptr::null(),
+        ))
+    }
+    .map_err(|e| Error::ort(context, e))
 }
 
 /// The version of the library [`runtime`] loads (or has loaded), without loading it; `None` when

@@ -17,10 +17,11 @@ use super::{
 };
 use crate::bundle::{LoadedBundle, LoadedGraph};
 use crate::dialogue::Dialogue;
-use crate::encoders::{TextEncoder, TextStates, VisionEncoder};
+use crate::encoders::{take_first_image, TextEncoder, TextStates, VisionEncoder};
 use crate::error::{Error, Result};
 use crate::generate::{ChatMessage, GenerateParams, Generator, Sampling};
 use crate::tensor::{Input, Tensor};
+use std::collections::BTreeMap;
 use std::sync::Arc;
 
 /// What every AerialVLA episode of a navigator shares.
@@ -44,6 +45,9 @@ pub(crate) struct Shared {
     /// activation memory is that of one image instead of five (about 70 MiB less), for up to
     /// about 7 % more time in the map stage (bench/README.md, "Session 13").
     map_images_per_call: usize,
+    /// Whether the view and the map's images go through the split vision graph
+    /// ([`uses_vision_split`]).
+    vision_split: bool,
     /// Widths of the text encoder's states, for the empty-history placeholder.
     model_dim: usize,
 }
@@ -63,11 +67,41 @@ fn param_usize(params: &serde_json::Value, key: &str, default: usize) -> Result<
 }
 
 /// The parameters `pipelines.aerialvla` of a manifest may set.
-const PARAMETERS: [&str; 3] = [
+const PARAMETERS: [&str; 4] = [
     "max_temporal_index",
     "question_max_tokens",
     "map_images_per_call",
+    "map_vision_split",
 ];
+
+/// Whether the pipeline encodes its images with the split vision graph (`vision_stem`, then
+/// `vision_trunk` once over all of a step's map images; [`VisionEncoder::split`]) instead of
+/// `vision`: when the manifest has both parts, the map has no `map_vision` of its own, `vision`
+/// is its base graph (the one the parts were cut from, not a variant that `overrides` or the
+/// manifest's `select` picks) and `pipelines.aerialvla.map_vision_split` is not `false`.
+pub(crate) fn uses_vision_split(
+    manifest: &crate::manifest::Manifest,
+    overrides: &BTreeMap<String, String>,
+    params: &serde_json::Value,
+) -> Result<bool> {
+    let wanted = match params.get("map_vision_split") {
+        None => true,
+        Some(v) => v.as_bool().ok_or_else(|| Error::InvalidInput {
+            what: "manifest field `pipelines.aerialvla.map_vision_split`".into(),
+            expected: "true or false".into(),
+            found: v.to_string(),
+        })?,
+    };
+    let base_vision = manifest
+        .graph_for("vision", overrides)
+        .is_some_and(|(variant, _)| variant.is_none());
+    Ok(wanted
+        && base_vision
+        && !manifest.graphs.contains_key("map_vision")
+        && ["vision_stem", "vision_trunk"]
+            .iter()
+            .all(|r| manifest.graph_for(r, overrides).is_some()))
+}
 
 const DEFAULT_QUESTION_PROMPT: &str = "Instruction: {instruction}\nDialogue so far:\n{dialogue}\nSituation: {situation}\nAsk the commander one short question about where to fly next.";
 
@@ -143,9 +177,27 @@ impl Shared {
                 }
                 n => n,
             },
+            vision_split: {
+                let loaded = |r: &str| bundle.graphs.contains_key(r);
+                let base_vision = bundle
+                    .graphs
+                    .get("vision")
+                    .is_none_or(|g| g.variant.is_none());
+                uses_vision_split(&bundle.bundle.manifest, &BTreeMap::new(), params)?
+                    && base_vision
+                    && loaded("vision_stem")
+                    && loaded("vision_trunk")
+            },
             model_dim,
         })
     }
+}
+
+/// The view as far as the step has encoded it.
+enum ViewEncoding {
+    /// The split vision graph's stem features, to be finished in the map's batch.
+    Stem(Tensor),
+    Tokens(Tensor),
 }
 
 /// The features of the current step, kept for the re-decision after ASK.
@@ -194,9 +246,15 @@ impl EpisodeState {
             pnaq_overrides["stop_threshold"] = json!(1.0);
         }
         Ok(EpisodeState {
-            view_encoder: VisionEncoder::new(bundle, "vision", true)?,
-            map_encoder: VisionEncoder::new(bundle, map_role, true)?
-                .with_images_per_call(sh.map_images_per_call),
+            view_encoder: match sh.vision_split {
+                true => VisionEncoder::split(bundle, true)?,
+                false => VisionEncoder::new(bundle, "vision", true)?,
+            },
+            map_encoder: match sh.vision_split {
+                true => VisionEncoder::split(bundle, true)?,
+                false => VisionEncoder::new(bundle, map_role, true)?,
+            }
+            .with_images_per_call(sh.map_images_per_call),
             hstf: nav.plugins.instantiate("map_builder", &json!({}))?,
             sta: nav.plugins.instantiate("history_cropper", &json!({}))?,
             pnaq: nav.plugins.instantiate("decision", &pnaq_overrides)?,
@@ -434,7 +492,15 @@ impl EpisodeState {
         timings: &mut Timings,
     ) -> Result<()> {
         let t = Instant::now();
-        let view_tokens = self.view_encoder.encode(&obs.view)?;
+        // With the split vision graph the view's stem runs now and its trunk in the map's batch
+        // (timed with the map).
+        let view = match self.map_encoder.is_split() {
+            true => ViewEncoding::Stem(
+                self.map_encoder
+                    .stems(std::slice::from_ref(&obs.view), None)?,
+            ),
+            false => ViewEncoding::Tokens(self.view_encoder.encode(&obs.view)?),
+        };
         timings.add("vision", t);
 
         let t = Instant::now();
@@ -505,7 +571,14 @@ impl EpisodeState {
             let bytes = &tiles[k * tile * tile * 3..(k + 1) * tile * tile * 3];
             images.push(crate::image::ImageView::packed(tile, tile, bytes)?);
         }
-        let encoded = self.map_encoder.encode_batch(&images)?;
+        let (view_tokens, encoded) = match view {
+            ViewEncoding::Stem(stem) => {
+                let stems = self.map_encoder.stems(&images, Some(stem))?;
+                let mut all = self.map_encoder.finish_stems(stems)?;
+                (take_first_image(&mut all)?, all)
+            }
+            ViewEncoding::Tokens(tokens) => (tokens, self.map_encoder.encode_batch(&images)?),
+        };
         drop(out);
         timings.add("map_vision", t);
 

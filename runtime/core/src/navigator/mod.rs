@@ -282,10 +282,19 @@ impl Navigator {
             })?;
         // Only the graphs this pipeline runs: the decoder only when it writes the questions.
         let mut load = options.load.clone();
-        load.roles.get_or_insert_with(|| {
+        if load.roles.is_none() {
             let decoder = options.ask && options.questions == QuestionSource::Decoder;
-            crate::bundle::pipeline_roles(pipeline.name(), decoder)
-        });
+            let mut roles = crate::bundle::pipeline_roles(pipeline.name(), decoder);
+            // AerialVLA runs either the split vision graph or the whole one, not both: each
+            // would hold the same weights.
+            if pipeline == PipelineKind::AerialVla {
+                match aerialvla::uses_vision_split(&bundle.manifest, &load.variants, &params)? {
+                    true => roles.remove("vision"),
+                    false => roles.remove("vision_stem") | roles.remove("vision_trunk"),
+                };
+            }
+            load.roles = Some(roles);
+        }
         // The plugins (hashed, loaded and configured once) open on a thread of their own while the
         // graphs open: the opening keeps one core busy, the hashing only part of the other.
         let plugin_bundle = bundle.clone();
