@@ -63,6 +63,30 @@ pub struct ReplayReport {
     pub versions: serde_json::Value,
 }
 
+impl ReplayReport {
+    /// One report of several replays of the same dump: their repetitions in order, and their
+    /// parity checks together (each replay checks the same decisions). `None` for none.
+    pub fn merge(reports: Vec<ReplayReport>) -> Option<ReplayReport> {
+        let mut reports = reports.into_iter();
+        let mut all = reports.next()?;
+        for r in reports {
+            all.reps += r.reps;
+            all.timings.extend(r.timings);
+            all.parity.checked = all.parity.checked.max(r.parity.checked);
+            for m in r.parity.mismatches {
+                if !all.parity.mismatches.contains(&m) {
+                    all.parity.mismatches.push(m);
+                }
+            }
+            all.parity.max_target_diff_m =
+                all.parity.max_target_diff_m.max(r.parity.max_target_diff_m);
+            all.parity.max_progress_diff =
+                all.parity.max_progress_diff.max(r.parity.max_progress_diff);
+        }
+        Some(all)
+    }
+}
+
 impl Reference {
     /// Writes the embedded script into `dir` (so a run uses exactly the source it was built with).
     pub fn install(python: &Path, dir: &Path) -> Result<Reference> {
@@ -207,5 +231,47 @@ impl Reference {
             num("numpy_matmul_gflops")?,
             v["what"].as_str().unwrap_or_default().to_string(),
         ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(total_ms: f64, mismatches: &[&str], diff: f64) -> ReplayReport {
+        ReplayReport {
+            pipeline: "aerialvla".into(),
+            steps: 1,
+            reps: 1,
+            timings: vec![vec![RefStep {
+                step: 0,
+                stages: vec![("vision".into(), total_ms)],
+                total_ms,
+                ran_model: true,
+            }]],
+            parity: Parity {
+                checked: 1,
+                mismatches: mismatches.iter().map(|m| m.to_string()).collect(),
+                max_target_diff_m: diff,
+                max_progress_diff: 0.0,
+            },
+            versions: serde_json::Value::Null,
+        }
+    }
+
+    #[test]
+    fn merged_replays_keep_every_repetition_and_every_mismatch_once() {
+        assert!(ReplayReport::merge(Vec::new()).is_none());
+        let merged = ReplayReport::merge(vec![
+            report(10.0, &["step 3"], 0.0),
+            report(12.0, &["step 3", "step 7"], 2e-4),
+        ])
+        .unwrap();
+        assert_eq!(merged.reps, 2);
+        let totals: Vec<f64> = merged.timings.iter().map(|r| r[0].total_ms).collect();
+        assert_eq!(totals, [10.0, 12.0]);
+        assert_eq!(merged.parity.checked, 1);
+        assert_eq!(merged.parity.mismatches, ["step 3", "step 7"]);
+        assert_eq!(merged.parity.max_target_diff_m, 2e-4);
     }
 }

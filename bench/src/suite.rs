@@ -164,6 +164,10 @@ fn run_pipeline(
     run_episode(&nav, &bw, 3, None)?;
     let dump_dir = opts.out_dir.join(format!("dump-{pipeline}"));
     let mut reps = Vec::new();
+    // Each aeronav episode is followed by one replay of the reference, so that the two sides of
+    // the ratio are measured minutes apart at most, not a whole pipeline apart: this machine's
+    // speed drifts by a quarter within minutes (bench/README.md, "Session 18").
+    let mut replays = Vec::new();
     for rep in 0..plan.reps {
         log(&format!(
             "{pipeline}: episode {}/{} ({steps} world steps)",
@@ -175,6 +179,22 @@ fn run_pipeline(
         } else {
             run_episode(&nav, &bw, steps, None)?
         });
+        if let Some(r) = reference {
+            log(&format!(
+                "{pipeline}: Python reference, replay {}/{}",
+                rep + 1,
+                plan.reps
+            ));
+            replays.push(
+                r.replay(
+                    &dump_dir,
+                    1,
+                    &opts
+                        .out_dir
+                        .join(format!("python-{pipeline}-{}.json", rep + 1)),
+                )?,
+            );
+        }
     }
     drop(nav);
     let aeronav = StepSummary::of(&model_steps(&reps)).ok_or_else(|| {
@@ -188,18 +208,9 @@ fn run_pipeline(
         .iter()
         .map(|r| r.iter().map(HostStep::timing).collect())
         .collect();
-    let (python, parity, python_reps) = match reference {
+    let (python, parity, python_reps) = match ReplayReport::merge(replays) {
         None => (None, None, Vec::new()),
-        Some(r) => {
-            log(&format!(
-                "{pipeline}: Python reference, {} replays",
-                plan.reps
-            ));
-            let report = r.replay(
-                &dump_dir,
-                plan.reps,
-                &opts.out_dir.join(format!("python-{pipeline}.json")),
-            )?;
+        Some(report) => {
             let summary = StepSummary::of(&ref_model_steps(&report));
             let per_rep = report
                 .timings
