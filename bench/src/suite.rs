@@ -50,6 +50,9 @@ pub struct SuiteOptions {
     pub child_command: Option<Vec<OsString>>,
     pub world_seed: u64,
     pub episode_index: usize,
+    /// The reference's replays after all of aeronav's episodes of a pipeline, in one process (as
+    /// in sessions 1 – 17), instead of one replay after each episode.
+    pub reference_after_all: bool,
 }
 
 /// Sizes of the runs.
@@ -179,7 +182,7 @@ fn run_pipeline(
         } else {
             run_episode(&nav, &bw, steps, None)?
         });
-        if let Some(r) = reference {
+        if let Some(r) = reference.filter(|_| !opts.reference_after_all) {
             log(&format!(
                 "{pipeline}: Python reference, replay {}/{}",
                 rep + 1,
@@ -197,6 +200,17 @@ fn run_pipeline(
         }
     }
     drop(nav);
+    if let Some(r) = reference.filter(|_| opts.reference_after_all) {
+        log(&format!(
+            "{pipeline}: Python reference, {} replays",
+            plan.reps
+        ));
+        replays.push(r.replay(
+            &dump_dir,
+            plan.reps,
+            &opts.out_dir.join(format!("python-{pipeline}.json")),
+        )?);
+    }
     let aeronav = StepSummary::of(&model_steps(&reps)).ok_or_else(|| {
         BenchError::invalid(
             format!("{pipeline} benchmark"),

@@ -40,6 +40,10 @@ pub struct BenchArgs {
     /// Skip cold start and peak memory (the child processes).
     #[arg(long)]
     no_cold_start: bool,
+    /// Replay the reference after all of aeronav's episodes of a pipeline, as sessions 1 – 17
+    /// did, instead of once after each episode.
+    #[arg(long)]
+    reference_after_all: bool,
     /// Test-unseen world (2000–2049) of the benchmark episode.
     #[arg(long, default_value_t = 2000)]
     world_seed: u64,
@@ -208,6 +212,7 @@ fn suite(args: &BenchArgs, ort_lib: Option<&Path>) -> CmdResult {
         child_command,
         world_seed: args.world_seed,
         episode_index: args.episode,
+        reference_after_all: args.reference_after_all,
     };
     let report = run_suite(&opts, &mut |line| eprintln!("[bench] {line}"))?;
     let markdown = report.markdown();
