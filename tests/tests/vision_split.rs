@@ -95,8 +95,14 @@ fn the_split_vision_graph_gives_the_whole_graphs_tokens_bit_for_bit() {
             f32_bits(&expected),
             "projector {projector}"
         );
-        // The whole graph has no stems to give.
+        // The whole graph has no stems to give or finish.
         let e = whole.stems(&images[..1], None).unwrap_err().to_string();
+        assert!(
+            e.contains("split vision graph") && e.contains("`vision`"),
+            "{e}"
+        );
+        let stem = split.stems(&images[..1], None).unwrap();
+        let e = whole.finish_stems(stem).unwrap_err().to_string();
         assert!(
             e.contains("split vision graph") && e.contains("`vision`"),
             "{e}"

@@ -94,20 +94,26 @@ impl VisionEncoder {
     /// after `before`'s (the stems of earlier images, to be finished in one batch with these).
     /// Only for a split encoder ([`Self::split`]).
     pub fn stems(&mut self, images: &[ImageView<'_>], before: Option<Tensor>) -> Result<Tensor> {
-        if self.trunk.is_none() {
-            return Err(Error::InvalidInput {
-                what: "vision encoder".into(),
-                expected: "the split vision graph (`vision_stem`, `vision_trunk`) for stems".into(),
-                found: format!("the whole graph `{}`", self.vision.role),
-            });
-        }
+        self.require_split()?;
         self.first_part(images, before)
     }
 
     /// Tokens of the images whose [`Self::stems`] these are: the trunk over all of them in one
-    /// call, then the projector.
+    /// call, then the projector. Only for a split encoder.
     pub fn finish_stems(&mut self, stems: Tensor) -> Result<Tensor> {
+        self.require_split()?;
         self.finish(stems)
+    }
+
+    fn require_split(&self) -> Result<()> {
+        match self.trunk {
+            Some(_) => Ok(()),
+            None => Err(Error::InvalidInput {
+                what: "vision encoder".into(),
+                expected: "the split vision graph (`vision_stem`, `vision_trunk`) for stems".into(),
+                found: format!("the whole graph `{}`", self.vision.role),
+            }),
+        }
     }
 
     /// The first graph's output for `images` (tokens, or a split encoder's stems), appended to
