@@ -211,7 +211,9 @@ struct StepFeatures {
 }
 
 pub(crate) struct EpisodeState {
-    view_encoder: VisionEncoder,
+    /// The view's own encoder; `None` with the split vision graph, where the map's encoder runs
+    /// the view's stem and finishes it with the map's images.
+    view_encoder: Option<VisionEncoder>,
     map_encoder: VisionEncoder,
     hstf: PluginInstance,
     sta: PluginInstance,
@@ -247,8 +249,8 @@ impl EpisodeState {
         }
         Ok(EpisodeState {
             view_encoder: match sh.vision_split {
-                true => VisionEncoder::split(bundle, true)?,
-                false => VisionEncoder::new(bundle, "vision", true)?,
+                true => None,
+                false => Some(VisionEncoder::new(bundle, "vision", true)?),
             },
             map_encoder: match sh.vision_split {
                 true => VisionEncoder::split(bundle, true)?,
@@ -494,12 +496,12 @@ impl EpisodeState {
         let t = Instant::now();
         // With the split vision graph the view's stem runs now and its trunk in the map's batch
         // (timed with the map).
-        let view = match self.map_encoder.is_split() {
-            true => ViewEncoding::Stem(
+        let view = match &mut self.view_encoder {
+            Some(encoder) => ViewEncoding::Tokens(encoder.encode(&obs.view)?),
+            None => ViewEncoding::Stem(
                 self.map_encoder
                     .stems(std::slice::from_ref(&obs.view), None)?,
             ),
-            false => ViewEncoding::Tokens(self.view_encoder.encode(&obs.view)?),
         };
         timings.add("vision", t);
 
