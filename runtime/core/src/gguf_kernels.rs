@@ -22,9 +22,9 @@
 //! in a few instructions where converting them to floats took several times as many, which made
 //! the decoder's layers about twice as fast on one token (`tests::kernel_times`).
 //!
-//! One token's products (one input row) use fused multiply-adds in a fixed order, in AVX2 + FMA
-//! where the CPU has them and in portable code (`f32::mul_add`) on other architectures: both give
-//! the same bits. On x86 without AVX2 and FMA, where `mul_add` is done in software, the portable
+//! One token's products (one input row) use fused multiply-adds in a fixed order, in AVX-512 (F,
+//! BW, VL and VNNI, module `avx512`) or AVX2 + FMA where the CPU has them and in portable code
+//! (`f32::mul_add`) on other architectures: all give the same bits. On x86 without AVX2 and FMA, where `mul_add` is done in software, the portable
 //! order runs with separate multiplies and adds instead, which rounds differently (and multiplies
 //! `x'` as floats under `"q8_1"`). Several rows (a prompt) go through a dequantised f32 matrix
 //! product of `x` or `x'`, whose order is the matrix library's.
@@ -34,6 +34,9 @@ use ort::operator::{
     OperatorOutput,
 };
 use ort::value::TensorElementType;
+
+#[cfg(target_arch = "x86_64")]
+mod avx512;
 
 /// The operators' domain in a graph.
 pub const DOMAIN: &str = "ai.aeronav";
@@ -655,6 +658,10 @@ enum Kernel {
     Portable,
     #[cfg(target_arch = "x86_64")]
     Avx2Fma,
+    /// AVX-512 F, BW, VL and VNNI (with AVX2 and FMA) for one token's products: the same bits as
+    /// `Avx2Fma` in about half the instructions (`avx512`); several rows as `Avx2Fma`.
+    #[cfg(target_arch = "x86_64")]
+    Avx512,
     /// x86 without AVX2 and FMA: the portable form with separate multiplies and adds. There
     /// `f32::mul_add` is a call into the C library for every product, which made the portable
     /// form 40 – 60 times slower than `Avx2Fma` for one token even on a CPU with the instruction
@@ -666,9 +673,12 @@ enum Kernel {
 impl Kernel {
     fn detect() -> Kernel {
         #[cfg(target_arch = "x86_64")]
-        return match std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
-            true => Kernel::Avx2Fma,
-            false => Kernel::Unfused,
+        return if avx512::available() {
+            Kernel::Avx512
+        } else if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
+            Kernel::Avx2Fma
+        } else {
+            Kernel::Unfused
         };
         #[cfg(not(target_arch = "x86_64"))]
         Kernel::Portable
@@ -712,6 +722,11 @@ impl Kernel {
                 Format::Q4_1 => avx2_columns::<false>(w, x, sums, columns, part),
                 Format::Q8_0 => avx2_columns::<true>(w, x, sums, columns, part),
             },
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => match w.format {
+                Format::Q4_1 => avx512::columns::<false>(w, x, sums, columns, part),
+                Format::Q8_0 => avx512::columns::<true>(w, x, sums, columns, part),
+            },
         }
     }
 
@@ -731,6 +746,8 @@ impl Kernel {
         match self {
             #[cfg(target_arch = "x86_64")]
             Kernel::Avx2Fma => avx2_columns_q8(w, q8, columns, part),
+            #[cfg(target_arch = "x86_64")]
+            Kernel::Avx512 => avx512::columns_q8(w, q8, columns, part),
             _ => {
                 for (c, n) in columns.enumerate() {
                     let (codes, sm) = w.row(n);
@@ -762,9 +779,11 @@ impl Kernel {
                 (Kernel::Portable, Format::Q4_1) => dequantise::<true>(codes, sm, row),
                 #[cfg(target_arch = "x86_64")]
                 (Kernel::Unfused, Format::Q4_1) => dequantise::<false>(codes, sm, row),
-                // SAFETY: `detect` saw AVX2 and FMA on this CPU.
+                // SAFETY: `detect` saw AVX2 and FMA on this CPU (AVX-512's kernel needs both).
                 #[cfg(target_arch = "x86_64")]
-                (Kernel::Avx2Fma, Format::Q4_1) => unsafe { dequantise_avx2(codes, sm, row) },
+                (Kernel::Avx2Fma | Kernel::Avx512, Format::Q4_1) => unsafe {
+                    dequantise_avx2(codes, sm, row)
+                },
             }
         }
         let x = ndarray::ArrayView2::from_shape((m, k), x).expect("x holds M rows of K");
@@ -1343,11 +1362,12 @@ mod tests {
     }
 
     /// With Q8_1 activations every kernel computes the Q4_1 product of the rounded input, and
-    /// the fused ones give the portable form's bits.
+    /// the fused ones give the portable form's bits. 3, 7 and 18 blocks: AVX-512 takes four
+    /// blocks at a time, then pairs, then one block padded, and four weight rows (7 = 4 + 3).
     #[test]
     fn q8_1_products_are_the_products_of_the_rounded_rows() {
-        let (k, n) = (96, 7);
-        for m in [1, 3] {
+        let n = 7;
+        for (m, k) in [(1, 96), (3, 96), (1, 224), (1, 576)] {
             let (codes, sm, x) = layer(Format::Q4_1, m, k, n);
             let rounded = q8_1_round_trip(&x);
             let want = reference(Format::Q4_1, (&codes, &sm, &rounded), m, k, n);
@@ -1407,8 +1427,11 @@ mod tests {
         #[cfg(target_arch = "x86_64")]
         {
             all.push(Kernel::Unfused);
-            if Kernel::detect() == Kernel::Avx2Fma {
+            if Kernel::detect() != Kernel::Unfused {
                 all.push(Kernel::Avx2Fma);
+            }
+            if Kernel::detect() == Kernel::Avx512 {
+                all.push(Kernel::Avx512);
             }
         }
         all
@@ -1443,8 +1466,8 @@ mod tests {
     /// held to the definition above.
     #[test]
     fn every_fused_instruction_set_gives_the_same_bits() {
-        let (m, k, n) = (2, 64, 5);
-        for format in FORMATS {
+        let (m, n) = (2, 5);
+        for (format, k) in FORMATS.into_iter().flat_map(|f| [(f, 64), (f, 576)]) {
             let (codes, sm, x) = layer(format, m, k, n);
             let portable = run(
                 Kernel::Portable,
@@ -1475,7 +1498,7 @@ mod tests {
                     k,
                     n,
                 );
-                assert_eq!(several, portable, "{kernel:?}, {format:?}");
+                assert_eq!(several, portable, "{kernel:?}, {format:?}, K {k}");
                 let one = run(
                     kernel,
                     (format, Activations::F32),
@@ -1484,7 +1507,7 @@ mod tests {
                     k,
                     n,
                 );
-                assert_eq!(one, one_row, "{kernel:?}, {format:?}");
+                assert_eq!(one, one_row, "{kernel:?}, {format:?}, K {k}");
             }
         }
     }
