@@ -40,24 +40,28 @@ impl<'a> RgbImage<'a> {
         }
     }
 
-    #[inline]
+    #[inline(always)]
     fn px(&self, row: usize, col: usize) -> [u8; 3] {
         let i = 3 * (row * self.width + col);
         [self.data[i], self.data[i + 1], self.data[i + 2]]
     }
 
     /// Sample at continuous pixel coordinates `(u, v)` (pixel `(r, c)` covers `[c, c+1) × [r, r+1)`).
-    #[inline]
+    #[inline(always)]
     pub fn nearest(&self, u: f64, v: f64) -> [u8; 3] {
         self.sample(u, v, Filter::Nearest)
     }
 
-    #[inline]
+    #[inline(always)]
     pub fn bilinear(&self, u: f64, v: f64) -> [u8; 3] {
         self.sample(u, v, Filter::Bilinear)
     }
 
-    #[inline]
+    /// Always inlined, with the helpers it calls: `GlobalMap::paste_avx2` then compiles them with
+    /// AVX2, where `floor` is one instruction instead of a libm call; as a call of its own it
+    /// was not inlined (bench/results/session19/hstf_inline.txt: one hstf call 305 – 319 µs
+    /// before, 250 – 264 after).
+    #[inline(always)]
     pub fn sample(&self, u: f64, v: f64, filter: Filter) -> [u8; 3] {
         let (x, y) = (
             Tap::new(u, self.width, filter),
@@ -85,7 +89,7 @@ pub struct Tap {
 }
 
 impl Tap {
-    #[inline]
+    #[inline(always)]
     pub fn new(coord: f64, n: usize, filter: Filter) -> Tap {
         let clamp = |p: f64| (p.max(0.0) as usize).min(n - 1);
         match filter {
@@ -109,21 +113,21 @@ impl Tap {
 }
 
 /// One axis of the mix: `a·(WEIGHT_ONE − w) + b·w` (at most 255·2¹¹).
-#[inline]
+#[inline(always)]
 fn lerp(a: u8, b: u8, w: u32) -> u32 {
     a as u32 * (WEIGHT_ONE - w) + b as u32 * w
 }
 
 /// The second axis of the mix on two first-axis results, rounded to nearest (at most 255·2²², no
 /// overflow in u32).
-#[inline]
+#[inline(always)]
 fn finish(top: u32, bottom: u32, w: u32) -> u8 {
     ((top * (WEIGHT_ONE - w) + bottom * w + ROUND) >> (2 * WEIGHT_BITS)) as u8
 }
 
 /// Bilinear mix of the four neighbours (top-left, top-right, bottom-left, bottom-right) with
 /// fixed-point weights, rounded to nearest.
-#[inline]
+#[inline(always)]
 pub fn blend(a: [u8; 3], b: [u8; 3], c: [u8; 3], d: [u8; 3], wx: u32, wy: u32) -> [u8; 3] {
     let mut out = [0u8; 3];
     for k in 0..3 {
