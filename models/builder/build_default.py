@@ -296,7 +296,8 @@ def build_decoder_q4(b: Builder) -> dict:
 
 def build_decoder_q4_aeronav(b: Builder) -> dict:
     """The 4-bit decoder on aeronav's own operators for the GGUF's blocks: Q4_1 for the layers,
-    Q8_0 for the tied token embedding (the input rows and the output layer); and its q8 variant, whose
+    Q8_0 for the tied token embedding (the input rows and the output layer), and aeronav's
+    CachedAttention for each layer's attention; and its q8 variant, whose
     layers round their inputs to Q8_1 blocks. Plain onnxruntime
     cannot run it, so the build checks what it can without the kernels: every layer's packed codes,
     scales and minimums, and the embedding's codes and scales, give back the GGUF's dequantised
@@ -308,7 +309,9 @@ def build_decoder_q4_aeronav(b: Builder) -> dict:
     from builder import smollm
 
     reader = gguf.GGUFReader(str(b.member(sources.SMOLLM2)))
-    model, _ = smollm.build_decoder(reader, quantised=True, attention=b.decoder_attention, q4_kernel="aeronav")
+    # aeronav's own attention kernel too: these graphs need aeronav's runtime anyway.
+    model, _ = smollm.build_decoder(reader, quantised=True, attention=b.decoder_attention, q4_kernel="aeronav",
+                                    attention_op="aeronav" if b.decoder_attention == "fused" else "onnxruntime")
     layers = smollm.check_aeronav_q4_weights(model, reader)
     path = b.out / "decoder_q4_aeronav.onnx"
     smollm.save_with_external_data(model, path, "decoder_q4_aeronav.onnx.data")
@@ -457,7 +460,8 @@ def write_bundle_manifest(b: Builder, reports: dict) -> dict:
     mf.set_generation(m, chat_template=gen["chat_template"], bos_token_id=gen["bos_token_id"],
                       eos_token_ids=gen["eos_token_ids"], context_length=gen["context_length"],
                       question_prompt=QUESTION_PROMPT, question_prefix=QUESTION_PREFIX,
-                      # Every decoder variant's attention is one GroupQueryAttention per layer.
+                      # Every decoder variant's attention is one fused node per layer
+                      # (GroupQueryAttention, or aeronav's CachedAttention in the q4_aeronav ones).
                       cache_in_place=b.decoder_attention == "fused")
     report_path = out / "build_report.json"
     report = {

@@ -365,24 +365,32 @@ def io_specs(config: LlamaConfig) -> tuple[list[dict], list[dict]]:
 
 
 ATTENTION_KINDS = ("fused", "ops")
+# Which kernel runs a fused layer attention: ONNX Runtime's com.microsoft.GroupQueryAttention, or
+# aeronav's ai.aeronav.CachedAttention (runtime/core/src/attention.rs), which takes the same inputs.
+ATTENTION_OPS = ("onnxruntime", "aeronav")
 Q4_KERNELS = ("matmulnbits", "aeronav")
 Q4_ACTIVATIONS = ("f32", "q8_1")
 
 
 def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_points: str = "uint8",
                   q4_accuracy_level: int | None = None,
-                  attention: str = "fused", q4_kernel: str = "matmulnbits") -> tuple[onnx.ModelProto, LlamaConfig]:
+                  attention: str = "fused", q4_kernel: str = "matmulnbits",
+                  attention_op: str = "onnxruntime") -> tuple[onnx.ModelProto, LlamaConfig]:
     """The decoder graph. ``attention="fused"`` runs each layer's rotary embedding, cache append and
     grouped-query attention as one com.microsoft ``GroupQueryAttention`` node; ``"ops"`` spells
     them out in standard ONNX operators (about 30 nodes a layer, whose per-node cost dominated
     decoding one token). Both keep the interface above, padding included: the fused kernel masks
     causally itself and takes the padding mask as an additive ``attention_bias``. With ``quantised``,
     ``q4_kernel`` picks ONNX Runtime's ``MatMulNBits`` (``Q4Linear``) or aeronav's own operator
-    (``AeronavQ41Linear``)."""
+    (``AeronavQ41Linear``). ``attention_op="aeronav"`` (fused only) gives each layer's attention to
+    aeronav's ``ai.aeronav.CachedAttention``, with the inputs GroupQueryAttention takes here."""
     if q4_kernel not in Q4_KERNELS:
         raise DecoderBuildError(f"q4_kernel {q4_kernel!r}: expected one of {Q4_KERNELS}")
     if attention not in ATTENTION_KINDS:
         raise DecoderBuildError(f"attention {attention!r}: expected one of {ATTENTION_KINDS}")
+    if attention_op not in ATTENTION_OPS or (attention_op == "aeronav" and attention != "fused"):
+        raise DecoderBuildError(f"attention_op {attention_op!r}: expected one of {ATTENTION_OPS}, "
+                                "and 'aeronav' only with attention='fused'")
     config = read_config(reader)
     weights = dequantised_tensors(reader)
     raw_tensors = {t.name: t for t in reader.tensors}
@@ -507,7 +515,7 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
                 spec["name"], onnx.TensorProto.FLOAT, spec["shape"]))
         extra = {"com.microsoft": 1} if quantised or attention == "fused" else None
         kind = " — fp32"
-        if quantised and q4_kernel == "aeronav":
+        if (quantised and q4_kernel == "aeronav") or attention_op == "aeronav":
             extra = {**(extra or {}), AeronavQ41Linear.DOMAIN: 1}
             kind = " — 4-bit ai.aeronav.MatMulQ4_1" + (", 8-bit ai.aeronav.MatMulQ8_0 output" if q8_embedding else "")
         elif quantised:
@@ -545,14 +553,18 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
             if delta is not None:
                 x, rows = skip_norm(rows, delta, n["attn_norm"], p + "input_norm")
             qkv = stacked_linear(linear, x, p + "qkv_proj", qkv_weights(n))
-            context, _, _ = g.op(
-                "GroupQueryAttention",
-                [g.op("Reshape", [qkv, per_token], name=p + "qkv_tokens"), "", "",
-                 f"past_key_values.{i}.key", f"past_key_values.{i}.value", seqlens_k, total_i32,
-                 cos_cache, sin_cache, "", padding_bias],
-                name=p + "attention", domain="com.microsoft", outputs=3,
-                out=[p + "context", f"present.{i}.key", f"present.{i}.value"],
-                num_heads=c.heads, kv_num_heads=c.kv_heads, do_rotary=1, rotary_interleaved=0)
+            inputs = [g.op("Reshape", [qkv, per_token], name=p + "qkv_tokens"), "", "",
+                      f"past_key_values.{i}.key", f"past_key_values.{i}.value", seqlens_k, total_i32,
+                      cos_cache, sin_cache, "", padding_bias]
+            outputs = [p + "context", f"present.{i}.key", f"present.{i}.value"]
+            if attention_op == "aeronav":
+                # Always rotary, in GroupQueryAttention's half-split layout.
+                context, _, _ = g.op("CachedAttention", inputs, name=p + "attention", domain=AeronavQ41Linear.DOMAIN,
+                                     outputs=3, out=outputs, num_heads=c.heads, kv_num_heads=c.kv_heads)
+            else:
+                context, _, _ = g.op("GroupQueryAttention", inputs, name=p + "attention", domain="com.microsoft",
+                                     outputs=3, out=outputs, num_heads=c.heads, kv_num_heads=c.kv_heads,
+                                     do_rotary=1, rotary_interleaved=0)
             context = g.op("Reshape", [context, g.const([-1, c.width])], name=p + "context_rows")
             attn = linear(context, p + "o_proj", weights[n["attn_output"]], raw_of(n["attn_output"]))
             x, rows = skip_norm(rows, attn, n["ffn_norm"], p + "post_attention_norm")

@@ -6,7 +6,8 @@
 //!
 //! While decoding, the key/value cache stays in place: one buffer per layer and part, as long as the
 //! generation can need, bound (an ONNX Runtime IoBinding) as both the layer's `past` input and its
-//! `present` output. `com.microsoft.GroupQueryAttention` then sees one buffer and writes only the new
+//! `present` output. The layer's attention node (`com.microsoft.GroupQueryAttention`, or aeronav's
+//! `ai.aeronav.CachedAttention` in the 4-bit aeronav decoders) then sees one buffer and writes only the new
 //! token's key and value, where a `present` of its own would be a copy of the whole cache for every
 //! layer and token. The manifest says whether its decoders do that (`generation.cache_in_place`);
 //! without it, each `present` is passed in as the next token's `past`.

@@ -118,11 +118,13 @@ thread_local! {
     };
 }
 
-/// The domain to add to a session: the graphs that use the operators need it, the others ignore it.
+/// The domain to add to a session, with every operator of aeronav's (these two and
+/// `attention::CachedAttention`): the graphs that use them need it, the others ignore it.
 pub(crate) fn domain() -> ort::Result<OperatorDomain> {
     OperatorDomain::new(DOMAIN)?
         .add(BlockMatMul(Format::Q4_1))?
-        .add(BlockMatMul(Format::Q8_0))
+        .add(BlockMatMul(Format::Q8_0))?
+        .add(crate::attention::CachedAttention)
 }
 
 /// Whether a session with the domain has been created in this process.

@@ -4,8 +4,10 @@
 //! configuration), verifies every pinned file, loads ONNX Runtime once per process, opens one session
 //! per graph and checks each graph against the contract of its role. Pipelines and generation build on
 //! the [`bundle::LoadedBundle`] this crate produces. Every session can run aeronav's own GGUF block
-//! operators ([`gguf_kernels`]), which the default bundle's `q4_aeronav` decoder uses.
+//! operators ([`gguf_kernels`]) and its attention operator ([`attention`]), which the default bundle's
+//! `q4_aeronav` decoders use.
 
+pub mod attention;
 pub mod bundle;
 pub mod contract;
 pub mod dialogue;
