@@ -343,9 +343,13 @@ fn check((q_heads, kv_heads): (usize, usize), s: Shapes) -> Result<Dims, String>
             b as usize == batch && batch > 1
         }
         other => {
+            let rows = match batch {
+                1 => "1".to_string(),
+                b => format!("{b} or 1"),
+            };
             return Err(format!(
-                "`attention_bias` is {other:?}: expected f32 [{batch} or 1, 1, {seq}, {total}]"
-            ))
+                "`attention_bias` is {other:?}: expected f32 [{rows}, 1, {seq}, {total}]"
+            ));
         }
     };
     Ok(Dims {
@@ -1088,7 +1092,7 @@ mod tests {
         )
         .unwrap_err();
         assert!(
-            e.contains("`attention_bias`") && e.contains("[1 or 1, 1, 2, 6]"),
+            e.contains("`attention_bias`") && e.contains("f32 [1, 1, 2, 6]"),
             "{e}"
         );
         let e = check(
