@@ -517,9 +517,12 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         kind = " — fp32"
         if (quantised and q4_kernel == "aeronav") or attention_op == "aeronav":
             extra = {**(extra or {}), AeronavQ41Linear.DOMAIN: 1}
+        if quantised and q4_kernel == "aeronav":
             kind = " — 4-bit ai.aeronav.MatMulQ4_1" + (", 8-bit ai.aeronav.MatMulQ8_0 output" if q8_embedding else "")
         elif quantised:
             kind = " — 4-bit MatMulNBits"
+        if attention_op == "aeronav":
+            kind += ", ai.aeronav.CachedAttention"
         doc = "SmolLM2-135M-Instruct decoder with KV cache, converted from GGUF Q4_1 (aeronav builder)"
         return g.model(extra_opsets=extra, doc=doc + kind), config
 
