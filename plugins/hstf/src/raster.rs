@@ -59,8 +59,8 @@ impl<'a> RgbImage<'a> {
 
     /// Always inlined, with the helpers it calls: `GlobalMap::paste_avx2` then compiles them with
     /// AVX2, where `floor` is one instruction instead of a libm call; as a call of its own it
-    /// was not inlined (bench/results/session19/hstf_inline.txt: one hstf call 305 – 319 µs
-    /// before, 250 – 264 after).
+    /// was not inlined (bench/results/session19/hstf_inline.txt: one hstf call 308 – 318 µs
+    /// before, 254 – 264 after).
     #[inline(always)]
     pub fn sample(&self, u: f64, v: f64, filter: Filter) -> [u8; 3] {
         let (x, y) = (

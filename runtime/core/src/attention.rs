@@ -8,8 +8,8 @@
 //! it copies the packed input into head-major scratch tensors, rotates in separate passes and
 //! hands each head to the thread pool. Here one token's heads run on the calling thread, each in
 //! one pass; a prompt's heads run as tasks of the intra-op pool. In alternating rounds in one
-//! process the 4-bit decoders decoded a token in about 6 % less time with it
-//! (`bench/src/bin/decoder_ab.rs`, `bench/results/session19/attention_ab.txt`).
+//! process the 4-bit decoders decoded a token in up to 6 % less time with it, within the noise in
+//! one of three runs (`bench/src/bin/decoder_ab.rs`, `bench/results/session19/attention_ab.txt`).
 //!
 //! Inputs (in GroupQueryAttention's order; the three it leaves out must be absent):
 //! 0. `qkv` f32 [B, S, (H + 2·KV)·D]: each token's queries, keys and values, packed;
