@@ -28,7 +28,9 @@ fn search_path() -> PluginSearchPath {
 }
 
 /// A lawnmower path over 720 m × 720 m: 10 legs of 10 steps, 80 m apart, so that the map keeps
-/// growing for 100 steps and stays inside a 1024 m canvas; each view faces the next position.
+/// growing for 100 steps and stays inside the 1024 m canvas centred on (0, 0) (the canvas is placed
+/// explicitly: by default it is centred on the first view, and half the path would fall off it);
+/// each view faces the next position.
 fn position(k: usize) -> (f64, f64) {
     let (row, col) = (k / 10, k % 10);
     let col = if row % 2 == 0 { col } else { 9 - col };
@@ -114,7 +116,7 @@ fn bench_hstf(sp: &PluginSearchPath, timing: Timing, rows: &mut Vec<Row>) {
         ),
     ];
     for (label, extra) in settings {
-        let mut config = json!({"meters_per_pixel": 1.0, "max_extent_m": 1024, "tile_size": 224});
+        let mut config = json!({"meters_per_pixel": 1.0, "max_extent_m": 1024, "origin": [-512.0, 512.0], "tile_size": 224});
         config
             .as_object_mut()
             .unwrap()
@@ -124,22 +126,36 @@ fn bench_hstf(sp: &PluginSearchPath, timing: Timing, rows: &mut Vec<Row>) {
             ..PluginSpec::new(PluginKind::MapBuilder, "aeronav.hstf")
         };
         let mut inst = sp.load(&spec).unwrap_or_else(|e| panic!("{e}"));
-        for &h in &HISTORY {
-            let (median, min) = time_step(&mut inst, h, timing, |inst, k| {
-                let p = pose(k, 100.0);
-                let inputs = [
-                    TensorRef::new("view", &[224, 224, 3], &view).unwrap(),
-                    TensorRef::new("pose", &[4], &p).unwrap(),
-                ];
-                inst.process(&inputs).unwrap_or_else(|e| panic!("{e}"));
-            });
-            rows.push(Row {
-                plugin: "hstf",
-                setting: format!("224² views, 100 m side, 1 m/px, 224² tiles, {label}"),
-                history: h,
-                median,
-                min,
-            });
+        // New ground each timed step (R_t grows, every output pixel is rendered), then a view
+        // inside the last one's footprint (R_t stays, only what reads the new view is rendered).
+        for revisit in [false, true] {
+            for &h in &HISTORY {
+                let (median, min) = time_step(&mut inst, h, timing, |inst, k| {
+                    let p = if revisit && k == h {
+                        let (x, y) = position(h - 1);
+                        [x, y, 40.0, 30.0]
+                    } else {
+                        pose(k, 100.0)
+                    };
+                    let inputs = [
+                        TensorRef::new("view", &[224, 224, 3], &view).unwrap(),
+                        TensorRef::new("pose", &[4], &p).unwrap(),
+                    ];
+                    inst.process(&inputs).unwrap_or_else(|e| panic!("{e}"));
+                });
+                let timed = if revisit {
+                    "; timed view 40 m, inside the last one"
+                } else {
+                    ""
+                };
+                rows.push(Row {
+                    plugin: "hstf",
+                    setting: format!("224² views, 100 m side, 1 m/px, 224² tiles, {label}{timed}"),
+                    history: h,
+                    median,
+                    min,
+                });
+            }
         }
     }
 }
