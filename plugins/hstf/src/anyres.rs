@@ -5,6 +5,8 @@
 //! Sizes are computed with exact integer arithmetic where the reference code uses floats, so that
 //! borderline cases (e.g. `ceil(224.00000000000003)`) cannot change a size by one pixel.
 
+use std::ops::Range;
+
 use crate::raster::{ColumnTaps, Filter, RgbRect, RowRenderer, Tap};
 
 /// A tile grid: `rows × cols` tiles.
@@ -103,7 +105,7 @@ impl Fit {
         self.new_h as f64 / self.src_h as f64
     }
 
-    /// Renders the window `[row0, row0 + rows) × [col0, col0 + cols)` of the target image into
+    /// Renders the window `[row0, row0 + rows)` × `[col0, col0 + cols)` of the target image into
     /// `out` (`rows × cols × 3`), sampling `src` at each target pixel centre. Column taps are
     /// computed once per window and each sampled source row is mixed along x once.
     #[allow(clippy::too_many_arguments)]
@@ -117,31 +119,134 @@ impl Fit {
         cols: usize,
         out: &mut [u8],
     ) {
+        let window = Window {
+            row0,
+            col0,
+            rows,
+            cols,
+        };
+        self.render_part(src, filter, window, 0..rows, 0..cols, out);
+    }
+
+    /// Renders only rows `part_rows` × columns `part_cols` (relative to the window) of `window`
+    /// into `out`, the whole window's buffer (`rows × cols × 3`); the rest of `out` is left as it
+    /// is. Each pixel gets the value [`Fit::render_window`] gives it.
+    pub fn render_part(
+        &self,
+        src: &RgbRect<'_>,
+        filter: Filter,
+        window: Window,
+        part_rows: Range<usize>,
+        part_cols: Range<usize>,
+        out: &mut [u8],
+    ) {
+        let Window {
+            row0,
+            col0,
+            rows,
+            cols,
+        } = window;
+        let (ca, cb) = (part_cols.start.min(cols), part_cols.end.min(cols));
+        if ca >= cb {
+            return;
+        }
         let (su, sv) = (self.scale_u(), self.scale_v());
-        // Window columns inside the fitted image: [c_lo, c_hi) relative to the window.
-        let c_lo = self.off_u.clamp(col0, col0 + cols) - col0;
-        let c_hi = (self.off_u + self.new_w).clamp(col0, col0 + cols) - col0;
+        // Part columns inside the fitted image: [c_lo, c_hi) relative to the window.
+        let c_lo = self.off_u.clamp(col0 + ca, col0 + cb) - col0;
+        let c_hi = (self.off_u + self.new_w).clamp(col0 + ca, col0 + cb) - col0;
         let taps = ColumnTaps::new((col0 + c_lo..col0 + c_hi).map(|tc| {
             let u = ((tc - self.off_u) as f64 + 0.5) / su;
             Tap::new(u, src.cols, filter)
         }));
         let mut renderer = RowRenderer::new(*src, &taps);
-        for r in 0..rows {
+        let last = part_rows.end.min(rows);
+        for r in part_rows.start..last {
             let tr = row0 + r;
-            let line = &mut out[3 * r * cols..3 * (r + 1) * cols];
+            let line = &mut out[3 * (r * cols + ca)..3 * (r * cols + cb)];
             if tr < self.off_v || tr >= self.off_v + self.new_h || c_lo == c_hi {
                 line.fill(0);
                 continue;
             }
-            line[..3 * c_lo].fill(0);
-            line[3 * c_hi..].fill(0);
-            if tr + 1 < self.off_v + self.new_h && r + 1 < rows {
+            let (lo, hi) = (c_lo - ca, c_hi - ca);
+            line[..3 * lo].fill(0);
+            line[3 * hi..].fill(0);
+            if tr + 1 < self.off_v + self.new_h && r + 1 < last {
                 let next = ((tr + 1 - self.off_v) as f64 + 0.5) / sv;
                 renderer.prefetch(Tap::new(next, src.rows, filter));
             }
             let v = ((tr - self.off_v) as f64 + 0.5) / sv;
-            renderer.render(Tap::new(v, src.rows, filter), &mut line[3 * c_lo..3 * c_hi]);
+            renderer.render(Tap::new(v, src.rows, filter), &mut line[3 * lo..3 * hi]);
         }
+    }
+
+    /// The rows and the columns of `window` (relative to it) whose samples read a source pixel
+    /// inside `changed` (`rows`, `cols`, in source pixels); empty ranges when none do. Every
+    /// other pixel of the window keeps its value when only `changed` changed in the source.
+    pub fn touched(
+        &self,
+        filter: Filter,
+        window: Window,
+        changed_rows: Range<usize>,
+        changed_cols: Range<usize>,
+    ) -> (Range<usize>, Range<usize>) {
+        let rows = touched_along(
+            self.off_v,
+            self.new_h,
+            self.scale_v(),
+            self.src_h,
+            filter,
+            window.row0..window.row0 + window.rows,
+            &changed_rows,
+        );
+        let cols = touched_along(
+            self.off_u,
+            self.new_w,
+            self.scale_u(),
+            self.src_w,
+            filter,
+            window.col0..window.col0 + window.cols,
+            &changed_cols,
+        );
+        if rows.is_empty() || cols.is_empty() {
+            return (0..0, 0..0);
+        }
+        (rows, cols)
+    }
+}
+
+/// A window of a target image: `[row0, row0 + rows)` × `[col0, col0 + cols)`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Window {
+    pub row0: usize,
+    pub col0: usize,
+    pub rows: usize,
+    pub cols: usize,
+}
+
+/// Along one axis: the target positions in `span` (returned relative to its start) whose tap
+/// reads a source index in `changed`. The taps are monotonic in the position, so they form one
+/// range.
+fn touched_along(
+    off: usize,
+    new: usize,
+    scale: f64,
+    n_src: usize,
+    filter: Filter,
+    span: Range<usize>,
+    changed: &Range<usize>,
+) -> Range<usize> {
+    let (mut first, mut end) = (usize::MAX, 0);
+    for t in span.start.max(off)..span.end.min(off + new) {
+        let tap = Tap::new(((t - off) as f64 + 0.5) / scale, n_src, filter);
+        if changed.contains(&tap.i0) || changed.contains(&tap.i1) {
+            first = first.min(t - span.start);
+            end = t - span.start + 1;
+        }
+    }
+    if first == usize::MAX {
+        0..0
+    } else {
+        first..end
     }
 }
 

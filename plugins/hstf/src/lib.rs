@@ -7,7 +7,8 @@
 //! unexplored pixels zero — its AnyRes tiles at the vision input size plus a resized global view,
 //! and the world → pixel transforms of each, so waypoints can be projected onto R_t and onto the
 //! feature grid of its tiles. Per-step work is proportional to the new view plus the (bounded)
-//! output sizes, never to the number of past steps.
+//! output sizes, never to the number of past steps; while R_t does not grow, to the new view plus
+//! the output pixels that read it.
 //!
 //! The math lives in [`map`], [`anyres`], [`raster`] and [`affine`]; [`Hstf`] adapts it to the
 //! plugin ABI. Tensor contracts: `plugins/README.md`.
@@ -18,11 +19,11 @@ pub mod map;
 pub mod raster;
 
 use aeronav_plugin_sdk::{
-    export_plugin, Config, Dim, Inputs, Outputs, Plugin, PluginError, PluginKind,
+    export_plugin, CallId, Config, Dim, Inputs, Outputs, Plugin, PluginError, PluginKind,
 };
 use affine::Affine;
-use anyres::{select_grid, Fit, Grid};
-use map::{GlobalMap, MapConfig, ViewPose};
+use anyres::{select_grid, Fit, Grid, Window};
+use map::{GlobalMap, MapConfig, PixelRect, ViewPose};
 use raster::{Filter, RgbImage};
 
 /// Largest canvas side in pixels (4 bytes per pixel: 256 MiB at this size).
@@ -165,6 +166,36 @@ impl HstfConfig {
 pub struct Hstf {
     cfg: HstfConfig,
     map: GlobalMap,
+    /// What the last successful step rendered, and into which buffers.
+    rendered: Option<Rendered>,
+    partial_renders: u64,
+}
+
+/// Everything the rendered tiles and global view depend on besides the canvas pixels.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct RenderKey {
+    region: PixelRect,
+    grid: Grid,
+    mosaic: Fit,
+    global: Fit,
+}
+
+/// A step's rendering: its key, the call of `Outputs` it wrote, and the (address, length) of the
+/// buffers it wrote. The SDK keeps an output's buffer from one call to the next
+/// (`Outputs::alloc_for_overwrite`), so when the next step has the same key and gets the same
+/// buffers back, only the pixels that read a changed canvas pixel need rendering again: while
+/// the drone flies inside the explored rectangle, that is the new view's footprint, not the
+/// whole mosaic.
+#[derive(Debug, Clone, Copy)]
+struct Rendered {
+    key: RenderKey,
+    call: CallId,
+    tiles: (usize, usize),
+    global: (usize, usize),
+}
+
+fn buffer_id(b: &[u8]) -> (usize, usize) {
+    (b.as_ptr() as usize, b.len())
 }
 
 impl Hstf {
@@ -172,6 +203,8 @@ impl Hstf {
         Hstf {
             map: GlobalMap::new(cfg.map.clone()),
             cfg,
+            rendered: None,
+            partial_renders: 0,
         }
     }
 
@@ -190,13 +223,28 @@ impl Hstf {
         }
     }
 
-    /// One step: paste, then write every output.
+    /// How many steps rendered their tiles only where the canvas changed.
+    pub fn partial_renders(&self) -> u64 {
+        self.partial_renders
+    }
+
+    /// Starts a new episode.
+    pub fn reset(&mut self) {
+        self.map.reset();
+        self.rendered = None;
+    }
+
+    /// One step: paste, then write every output. Tiles and global view are rendered again only
+    /// where they read canvas pixels that changed, when `out` is the one the last step wrote and
+    /// the region, grid and fits are the same (the values are those of a full rendering).
     pub fn step(
         &mut self,
         view: &RgbImage<'_>,
         pose: [f64; 4],
         out: &mut Outputs,
     ) -> Result<(), PluginError> {
+        // Taken first: whatever fails below, the next step renders in full.
+        let previous = self.rendered.take();
         let side = self.view_side(pose[2]);
         if let PoseSize::Altitude {
             side_per_altitude,
@@ -228,6 +276,7 @@ impl Hstf {
                 map::PasteError::View(m) => PluginError::input("view", m),
                 map::PasteError::Pose(m) => PluginError::input("pose", m),
             })?;
+        let changed = self.map.take_changed();
         let (Some(region), Some(raster), Some(region_from_world), Some(bounds)) = (
             self.map.region(),
             self.map.region_raster(),
@@ -244,24 +293,77 @@ impl Hstf {
         };
         let (w, h) = (region.cols, region.rows);
         let t = self.cfg.tile_size;
+        let filter = self.cfg.resize_filter;
 
         let grid = select_grid(w, h, t, &self.cfg.grids);
         let mosaic = Fit::resize_and_pad(w, h, grid.cols * t, grid.rows * t);
-        let n_tiles = grid.rows * grid.cols;
-        // `render_window` writes every byte of a window (the padding as zeros).
-        let tiles = out.alloc_for_overwrite::<u8>("tiles", &[n_tiles, t, t, 3])?;
-        for (k, tile) in tiles.chunks_exact_mut(t * t * 3).enumerate() {
-            let (i, j) = (k / grid.cols, k % grid.cols);
-            mosaic.render_window(&raster, self.cfg.resize_filter, i * t, j * t, t, t, tile);
-        }
-        out.put::<i64>("tile_grid", &[2], &[grid.rows as i64, grid.cols as i64])?;
-
         let global = match self.cfg.global_view {
             GlobalView::Pad => Fit::resize_and_pad(w, h, t, t),
             GlobalView::Stretch => Fit::stretch(w, h, t, t),
         };
+        let key = RenderKey {
+            region,
+            grid,
+            mosaic,
+            global,
+        };
+        // Region-relative rows and columns of the canvas pixels pasted since the last step.
+        let changed = changed.map(|c| {
+            (
+                c.row0 - region.row0..c.row0 - region.row0 + c.rows,
+                c.col0 - region.col0..c.col0 - region.col0 + c.cols,
+            )
+        });
+        let previous = previous.filter(|p| p.key == key && p.call.next() == out.call());
+        // Renders `window` of `fit` into `buf`: only the changed part when `buf` holds the last
+        // step's rendering of it (`kept`), all of it otherwise.
+        let render = |fit: &Fit, window: Window, buf: &mut [u8], kept: bool| {
+            if !kept {
+                fit.render_window(
+                    &raster,
+                    filter,
+                    window.row0,
+                    window.col0,
+                    window.rows,
+                    window.cols,
+                    buf,
+                );
+                return;
+            }
+            if let Some((rows, cols)) = &changed {
+                let (rows, cols) = fit.touched(filter, window, rows.clone(), cols.clone());
+                fit.render_part(&raster, filter, window, rows, cols, buf);
+            }
+        };
+
+        let n_tiles = grid.rows * grid.cols;
+        // `render_window` writes every byte of a window (the padding as zeros).
+        let tiles = out.alloc_for_overwrite::<u8>("tiles", &[n_tiles, t, t, 3])?;
+        let tiles_id = buffer_id(tiles);
+        let kept = previous.is_some_and(|p| p.tiles == tiles_id);
+        self.partial_renders += kept as u64;
+        for (k, tile) in tiles.chunks_exact_mut(t * t * 3).enumerate() {
+            let (i, j) = (k / grid.cols, k % grid.cols);
+            let window = Window {
+                row0: i * t,
+                col0: j * t,
+                rows: t,
+                cols: t,
+            };
+            render(&mosaic, window, tile, kept);
+        }
+        out.put::<i64>("tile_grid", &[2], &[grid.rows as i64, grid.cols as i64])?;
+
         let gv = out.alloc_for_overwrite::<u8>("global_view", &[t, t, 3])?;
-        global.render_window(&raster, self.cfg.resize_filter, 0, 0, t, t, gv);
+        let global_id = buffer_id(gv);
+        let kept = previous.is_some_and(|p| p.global == global_id);
+        let window = Window {
+            row0: 0,
+            col0: 0,
+            rows: t,
+            cols: t,
+        };
+        render(&global, window, gv, kept);
 
         if self.cfg.emit_region {
             raster.copy_to(out.alloc::<u8>("region", &[h, w, 3])?);
@@ -292,6 +394,12 @@ impl Hstf {
         out.scalar::<i64>("painted_pixels", stats.painted as i64)?;
         out.scalar::<i64>("clipped_pixels", stats.clipped as i64)?;
         out.scalar::<i64>("explored_pixels", self.map.explored_pixels() as i64)?;
+        self.rendered = Some(Rendered {
+            key,
+            call: out.call(),
+            tiles: tiles_id,
+            global: global_id,
+        });
         Ok(())
     }
 }
@@ -306,7 +414,7 @@ impl Plugin for Hstf {
     }
 
     fn reset(&mut self) {
-        self.map.reset();
+        Hstf::reset(self);
     }
 
     fn process(&mut self, inputs: &Inputs<'_>, out: &mut Outputs) -> Result<(), PluginError> {

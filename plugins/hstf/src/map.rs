@@ -91,6 +91,8 @@ pub struct GlobalMap {
     rgb: Vec<u8>,
     explored: Vec<u8>,
     bbox: Option<PixelRect>,
+    /// Canvas pixels written since [`GlobalMap::take_changed`] last asked.
+    changed: Option<PixelRect>,
     explored_count: u64,
 }
 
@@ -102,6 +104,7 @@ impl GlobalMap {
             rgb: Vec::new(),
             explored: Vec::new(),
             bbox: None,
+            changed: None,
             explored_count: 0,
         }
     }
@@ -122,8 +125,16 @@ impl GlobalMap {
             }
         }
         self.bbox = None;
+        self.changed = None;
         self.explored_count = 0;
         self.origin = self.cfg.origin;
+    }
+
+    /// The bounding rectangle of the canvas pixels that pastes wrote since the last call (in
+    /// canvas coordinates, inside [`GlobalMap::region`]); `None` when none were. A reset clears
+    /// the whole map without counting as a change: after one, nothing rendered earlier is valid.
+    pub fn take_changed(&mut self) -> Option<PixelRect> {
+        self.changed.take()
     }
 
     /// The bounding rectangle of explored pixels (R_t), `None` before anything was painted.
@@ -363,6 +374,10 @@ impl GlobalMap {
             self.bbox = Some(match self.bbox {
                 None => rect,
                 Some(b) => b.union(rect),
+            });
+            self.changed = Some(match self.changed {
+                None => rect,
+                Some(c) => c.union(rect),
             });
         }
         self.explored_count += stats.newly_explored;

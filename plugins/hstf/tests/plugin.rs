@@ -262,3 +262,79 @@ fn invalid_configuration_names_the_field() {
         assert!(err.contains(expected), "{cfg}: {err}");
     }
 }
+
+/// A view whose pixels vary with `seed`, so that every paste changes what it covers.
+fn varied_view(w: usize, h: usize, seed: u32) -> Vec<u8> {
+    (0..w * h * 3)
+        .map(|i| {
+            ((i as u32)
+                .wrapping_mul(2_654_435_761)
+                .wrapping_add(seed * 97)
+                >> 13) as u8
+        })
+        .collect()
+}
+
+/// Steps whose region, grid and fits stay the same re-render only the pixels that read the new
+/// view's footprint; what they output must equal a full rendering, which an instance given a new
+/// `Outputs` every step does. The sequence grows the region, flies inside it, fails a step, and
+/// starts a new episode.
+#[test]
+fn partial_rendering_equals_full_rendering() {
+    let cfg = json!({
+        "meters_per_pixel": 1.0, "max_extent_m": 160, "tile_size": 24, "max_tiles": 4,
+        "feature_cells_per_tile": 3, "emit_region": false
+    });
+    let mut partial = Hstf::create(&cfg).unwrap();
+    let mut full = Hstf::create(&cfg).unwrap();
+    let mut out = Outputs::new();
+    // (x, y, side, heading): a wide first view, then views inside it; two grow the region.
+    let poses: Vec<[f64; 4]> = vec![
+        [0.0, 0.0, 70.0, 0.0],
+        [5.0, 3.0, 12.0, 30.0],
+        [-10.0, 8.0, 15.0, 200.0],
+        [12.5, -7.25, 9.0, 91.0],
+        [40.0, 0.0, 20.0, 45.0],
+        [38.0, 2.0, 10.0, 10.0],
+        [0.0, -20.0, 14.0, 300.0],
+        [-25.0, 20.0, 8.0, 0.0],
+    ];
+    let run = |partial: &mut Hstf, full: &mut Hstf, out: &mut Outputs, k: usize, pose: [f64; 4]| {
+        let view = varied_view(32, 24, k as u32);
+        step(partial, &view, 32, 24, pose, out);
+        let mut fresh = Outputs::new();
+        step(full, &view, 32, 24, pose, &mut fresh);
+        for name in ["tiles", "global_view"] {
+            assert_eq!(
+                out.get::<u8>(name).unwrap(),
+                fresh.get::<u8>(name).unwrap(),
+                "step {k}: output `{name}`"
+            );
+        }
+    };
+    for (k, &pose) in poses.iter().enumerate() {
+        run(&mut partial, &mut full, &mut out, k, pose);
+    }
+    let before_error = partial.partial_renders();
+    assert!(before_error >= 5, "{before_error} partial renders");
+    // A failed step leaves the buffers as they were; the next renders in full again.
+    let view = varied_view(32, 24, 99);
+    assert!(try_step(&mut partial, &view, 32, 24, [0.0, 0.0, -1.0, 0.0], &mut out).is_err());
+    run(&mut partial, &mut full, &mut out, 20, [3.0, 3.0, 10.0, 5.0]);
+    assert_eq!(partial.partial_renders(), before_error);
+    run(
+        &mut partial,
+        &mut full,
+        &mut out,
+        21,
+        [4.0, 2.0, 10.0, 80.0],
+    );
+    assert_eq!(partial.partial_renders(), before_error + 1);
+    // A new episode with the same first pose: the region and fits repeat, the pixels do not.
+    partial.reset();
+    full.reset();
+    for (k, &pose) in poses.iter().enumerate().take(3) {
+        run(&mut partial, &mut full, &mut out, 30 + k, pose);
+    }
+    assert_eq!(partial.partial_renders(), before_error + 3);
+}

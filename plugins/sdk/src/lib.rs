@@ -43,7 +43,7 @@ pub use aeronav_plugin_abi::{DType, Dim, Element, PluginKind, Shape, Status, Ten
 pub use config::Config;
 pub use error::PluginError;
 pub use inputs::{require_finite, FloatElement, Inputs, Tensor};
-pub use outputs::{OutputElement, Outputs};
+pub use outputs::{CallId, OutputElement, Outputs};
 pub use serde_json;
 
 /// A plugin: one configured instance per [`Plugin::create`], one episode per [`Plugin::reset`],

@@ -92,10 +92,44 @@ impl Slot {
 
 /// The outputs of one `process` call. Writing the same names in the same order every call reuses
 /// the previous buffers.
-#[derive(Default)]
 pub struct Outputs {
     slots: Vec<Slot>,
     used: usize,
+    call: CallId,
+}
+
+/// One call's use of one [`Outputs`]: a buffer that call `c` got from
+/// [`Outputs::alloc_for_overwrite`] comes back unchanged in call `c.next()` when the plugin asks
+/// for the same name with the same element count. No two `Outputs` share an id, so a plugin that
+/// keeps a `CallId` can tell whether the buffer it is given is the one it wrote last.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct CallId {
+    outputs: u64,
+    call: u64,
+}
+
+impl CallId {
+    /// The call after this one.
+    pub fn next(self) -> CallId {
+        CallId {
+            call: self.call + 1,
+            ..self
+        }
+    }
+}
+
+impl Default for Outputs {
+    fn default() -> Outputs {
+        static NEXT: std::sync::atomic::AtomicU64 = std::sync::atomic::AtomicU64::new(0);
+        Outputs {
+            slots: Vec::new(),
+            used: 0,
+            call: CallId {
+                outputs: NEXT.fetch_add(1, std::sync::atomic::Ordering::Relaxed),
+                call: 0,
+            },
+        }
+    }
 }
 
 impl Outputs {
@@ -103,9 +137,16 @@ impl Outputs {
         Outputs::default()
     }
 
-    /// Forgets the written outputs but keeps their buffers (the SDK calls this before `process`).
+    /// Forgets the written outputs but keeps their buffers (the SDK calls this before `process`),
+    /// and starts the next call.
     pub fn clear(&mut self) {
         self.used = 0;
+        self.call = self.call.next();
+    }
+
+    /// The call being written.
+    pub fn call(&self) -> CallId {
+        self.call
     }
 
     /// Adds an output `name` of shape `shape`, zero-filled, and returns its elements to fill in.
@@ -312,6 +353,18 @@ mod tests {
             &[0.0; 4],
             "alloc still zeroes"
         );
+    }
+
+    #[test]
+    fn call_ids_tell_outputs_and_calls_apart() {
+        let mut a = Outputs::new();
+        let b = Outputs::new();
+        let first = a.call();
+        assert_ne!(first, b.call(), "two Outputs never share an id");
+        a.clear();
+        assert_eq!(a.call(), first.next());
+        assert_ne!(a.call(), first);
+        assert_ne!(b.call().next(), a.call());
     }
 
     #[test]
