@@ -277,8 +277,11 @@ class AeronavQ41Linear:
     def __init__(self, g: GraphBuilder):
         self.g = g
 
-    def __call__(self, x: str, name: str, weight: np.ndarray, raw=None) -> str:
+    def __call__(self, x: str, name: str, weight: np.ndarray, raw=None, **attributes) -> str:
+        """``attributes``: the operator's (``epilogue="swiglu"``), only for a Q4_1 layer."""
         if raw is None:
+            if attributes:
+                raise DecoderBuildError(f"{name}: operator attributes {sorted(attributes)} for a layer that is not Q4_1")
             return Fp32Linear(self.g)(x, name, weight)
         _, _, codes, d, m = checked_blocks(name, weight, raw)
         half = self.BLOCK // 2
@@ -286,7 +289,7 @@ class AeronavQ41Linear:
         scale_min = np.stack([d, m], axis=-1).astype(np.float32)
         return self.g.op(self.OPERATOR,
                          [x, self.g.weight(name + ".codes", packed), self.g.weight(name + ".scale_min", scale_min)],
-                         name=name, domain=self.DOMAIN)
+                         name=name, domain=self.DOMAIN, **attributes)
 
 
 def q8_1_round_trip(x: np.ndarray) -> np.ndarray:
@@ -323,17 +326,19 @@ def set_q4_activations(model: onnx.ModelProto, activations: str) -> int:
     return count
 
 
-def stacked_linear(linear, x: str, name: str, parts: list[tuple[np.ndarray, tuple | None]]) -> str:
+def stacked_linear(linear, x: str, name: str, parts: list[tuple[np.ndarray, tuple | None]], **attributes) -> str:
     """Linear layers that read the same `x` as one layer over their rows stacked along N: each output
     column is the same dot product, and one kernel call (with one block-offset correction) replaces
-    several small ones, whose per-call cost dominates decoding one token."""
+    several small ones, whose per-call cost dominates decoding one token. ``attributes`` go to the
+    4-bit layer's operator."""
     weight = np.concatenate([w for w, _ in parts], axis=0)
     raws = [raw for _, raw in parts]
     if all(raw is None for raw in raws):
-        return linear(x, name, weight)
+        return linear(x, name, weight, **attributes)
     if any(raw is None for raw in raws):
         raise DecoderBuildError(f"{name}: stacking 4-bit layers with layers that are not Q4_1")
-    return linear(x, name, weight, tuple(np.concatenate([r[j] for r in raws], axis=0) for j in range(3)))
+    return linear(x, name, weight, tuple(np.concatenate([r[j] for r in raws], axis=0) for j in range(3)),
+                  **attributes)
 
 
 def fused_q4(g: GraphBuilder, linear: "Q4Linear", x: str, name: str, parts: list[tuple[np.ndarray, tuple]]) -> list[str]:
@@ -375,7 +380,8 @@ Q4_ACTIVATIONS = ("f32", "q8_1")
 def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_points: str = "uint8",
                   q4_accuracy_level: int | None = None,
                   attention: str = "fused", q4_kernel: str = "matmulnbits",
-                  attention_op: str = "onnxruntime") -> tuple[onnx.ModelProto, LlamaConfig]:
+                  attention_op: str = "onnxruntime",
+                  swiglu_epilogue: bool = True) -> tuple[onnx.ModelProto, LlamaConfig]:
     """The decoder graph. ``attention="fused"`` runs each layer's rotary embedding, cache append and
     grouped-query attention as one com.microsoft ``GroupQueryAttention`` node; ``"ops"`` spells
     them out in standard ONNX operators (about 30 nodes a layer, whose per-node cost dominated
@@ -383,7 +389,11 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
     causally itself and takes the padding mask as an additive ``attention_bias``. With ``quantised``,
     ``q4_kernel`` picks ONNX Runtime's ``MatMulNBits`` (``Q4Linear``) or aeronav's own operator
     (``AeronavQ41Linear``). ``attention_op="aeronav"`` (fused only) gives each layer's attention to
-    aeronav's ``ai.aeronav.CachedAttention``, with the inputs GroupQueryAttention takes here."""
+    aeronav's ``ai.aeronav.CachedAttention``, with the inputs GroupQueryAttention takes here. With
+    aeronav's 4-bit operator and ``swiglu_epilogue`` (fused only), each feed-forward's gate and up
+    layers are one ``MatMulQ4_1`` with ``epilogue="swiglu"``, which gives silu(gate) * up itself:
+    no split, activation and product nodes (three per layer, whose per-node cost on one token is
+    about that of the layer's products)."""
     if q4_kernel not in Q4_KERNELS:
         raise DecoderBuildError(f"q4_kernel {q4_kernel!r}: expected one of {Q4_KERNELS}")
     if attention not in ATTENTION_KINDS:
@@ -571,11 +581,14 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
             context = g.op("Reshape", [context, g.const([-1, c.width])], name=p + "context_rows")
             attn = linear(context, p + "o_proj", weights[n["attn_output"]], raw_of(n["attn_output"]))
             x, rows = skip_norm(rows, attn, n["ffn_norm"], p + "post_attention_norm")
-            gate, up = g.op("Split", [stacked_linear(linear, x, p + "gate_up_proj",
-                                                     [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])),
-                                                      (weights[n["ffn_up"]], raw_of(n["ffn_up"]))]),
-                                      g.const([c.ffn, c.ffn])], name=p + "gate_up_split", outputs=2, axis=-1)
-            delta = gated_down(gate, up, n, p)
+            gate_up = [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])), (weights[n["ffn_up"]], raw_of(n["ffn_up"]))]
+            if swiglu_epilogue and isinstance(linear, AeronavQ41Linear) and all(raw is not None for _, raw in gate_up):
+                gated = stacked_linear(linear, x, p + "gate_up_proj", gate_up, epilogue="swiglu")
+                delta = linear(gated, p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
+            else:
+                gate, up = g.op("Split", [stacked_linear(linear, x, p + "gate_up_proj", gate_up),
+                                          g.const([c.ffn, c.ffn])], name=p + "gate_up_split", outputs=2, axis=-1)
+                delta = gated_down(gate, up, n, p)
         flat, _ = skip_norm(rows, delta, "output_norm.weight", "final_norm")
         return finish(flat)
 

@@ -79,6 +79,8 @@ fn the_operators_compute_their_blocks_and_name_the_input_that_does_not_fit() {
     assert_products(dir.path(), None, "y.npy");
     assert_products(dir.path(), Some("q8_0"), "y_q8_0.npy");
     assert_products(dir.path(), Some("q8_1"), "y_q8_1.npy");
+    assert_products(dir.path(), Some("swiglu"), "y_swiglu.npy");
+    assert_products(dir.path(), Some("swiglu_q8_1"), "y_swiglu_q8_1.npy");
 
     let message = run_error(dir.path(), "bad_scales");
     assert!(
@@ -88,6 +90,13 @@ fn the_operators_compute_their_blocks_and_name_the_input_that_does_not_fit() {
     let message = run_error(dir.path(), "bad_q8_0_scales");
     assert!(
         message.contains("MatMulQ8_0") && message.contains("`scales` is [40, 2]"),
+        "{message}"
+    );
+    let message = run_error(dir.path(), "swiglu_odd_rows");
+    assert!(
+        message.contains("MatMulQ4_1")
+            && message.contains("`codes` has 79 rows")
+            && message.contains("an even number of rows"),
         "{message}"
     );
 }
@@ -110,6 +119,28 @@ fn an_unknown_activations_attribute_is_refused_by_name() {
         message.contains("MatMulQ4_1")
             && message.contains("`activations` is \"int8\"")
             && message.contains("\"q8_1\""),
+        "{message}"
+    );
+}
+
+/// An `epilogue` the operator does not know fails the graph's loading, naming the attribute and
+/// the values it takes.
+#[test]
+fn an_unknown_epilogue_is_refused_by_name() {
+    let dir = probe_bundle();
+    let options = LoadOptions {
+        graph_cache: GraphCache::Off,
+        variants: [("projector".to_string(), "bad_epilogue".to_string())].into(),
+        ..LoadOptions::default()
+    };
+    let message = match Bundle::open(dir.path()).unwrap().load(&options) {
+        Ok(_) => panic!("the graph with epilogue = \"gelu\" loaded"),
+        Err(e) => e.to_string(),
+    };
+    assert!(
+        message.contains("MatMulQ4_1")
+            && message.contains("`epilogue` is \"gelu\"")
+            && message.contains("\"swiglu\""),
         "{message}"
     );
 }

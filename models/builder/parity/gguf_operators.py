@@ -13,9 +13,15 @@ in and one out (``projector``: features [1, rows, 96] -> embeddings [1, rows, 40
   ``bad_activations``: the same with an attribute value the operator must refuse by name;
 - its variant ``q8_0``: one ``MatMulQ8_0`` node, laid out as ``smollm.AeronavQ80Embedding`` lays
   out the decoder's output layer, and ``bad_q8_0_scales``: the same with one block of scales too few;
+- its variant ``swiglu``: a ``MatMulQ4_1`` node with ``epilogue="swiglu"`` over 80 rows (the
+  layer's 40 as the gate half, 40 more as the up half), so its output has 40 columns as well;
+  ``swiglu_q8_1``: the same with ``activations="q8_1"``; ``bad_epilogue``: an epilogue the operator
+  must refuse by name; ``swiglu_odd_rows``: the swiglu node over 79 rows, which it must refuse when
+  it runs;
 - ``x.npy`` (3 rows), ``y.npy``, ``y_q8_1.npy`` and ``y_q8_0.npy``: the products computed in
   float64 from the blocks' definitions w = d * q + m and w = d * q (for ``q8_1``, of the rows as
-  ``smollm.q8_1_round_trip`` rounds them), stored as float32.
+  ``smollm.q8_1_round_trip`` rounds them), stored as float32; ``y_swiglu.npy`` and
+  ``y_swiglu_q8_1.npy``: silu(gate) * up of the two halves' float64 products.
 """
 
 from __future__ import annotations
@@ -36,10 +42,13 @@ from builder.smollm import AeronavQ41Linear, AeronavQ80Embedding, q8_1_round_tri
 K, N, ROWS = 96, 40, 3
 
 
-def layer_graph(operator: str, codes: np.ndarray, scales: np.ndarray, activations: str | None) -> onnx.ModelProto:
+def layer_graph(operator: str, codes: np.ndarray, scales: np.ndarray, activations: str | None,
+                epilogue: str | None = None) -> onnx.ModelProto:
     g = GraphBuilder("block_linear")
     g.input("features", "float32", [1, "rows", K])
     attributes = {} if activations is None else {"activations": activations}
+    if epilogue is not None:
+        attributes["epilogue"] = epilogue
     g.op(operator, ["features", g.weight("codes", codes), g.weight("scales", scales)],
          name="block_linear", domain=AeronavQ41Linear.DOMAIN, out="embeddings", **attributes)
     g.outputs.append(onnx.helper.make_tensor_value_info("embeddings", onnx.TensorProto.FLOAT, [1, "rows", N]))
@@ -69,15 +78,33 @@ def main() -> int:
     np.save(out / "y.npy", (x.astype(np.float64) @ weight.T).astype(np.float32))
     np.save(out / "y_q8_1.npy", (q8_1_round_trip(x).astype(np.float64) @ weight.T).astype(np.float32))
     np.save(out / "y_q8_0.npy", (x.astype(np.float64) @ q8_weight.T).astype(np.float32))
+    # The up half: 40 more Q4_1 rows.
+    q_up = rng.integers(0, 16, size=(N, blocks, AeronavQ41Linear.BLOCK), dtype=np.uint8)
+    d_up = rng.uniform(0.001, 0.05, size=(N, blocks)).astype(np.float32)
+    m_up = rng.uniform(-0.4, 0.1, size=(N, blocks)).astype(np.float32)
+    up_weight = (d_up[..., None].astype(np.float64) * q_up + m_up[..., None]).reshape(N, K)
+    gate_up_codes = np.concatenate([codes, (q_up[..., :half] | (q_up[..., half:] << 4)).astype(np.uint8)])
+    gate_up_scale_min = np.concatenate([scale_min, np.stack([d_up, m_up], axis=-1)])
+
+    def swiglu(rows: np.ndarray) -> np.ndarray:
+        gate, up = rows.astype(np.float64) @ weight.T, rows.astype(np.float64) @ up_weight.T
+        return (gate / (1.0 + np.exp(-gate)) * up).astype(np.float32)
+
+    np.save(out / "y_swiglu.npy", swiglu(x))
+    np.save(out / "y_swiglu_q8_1.npy", swiglu(q8_1_round_trip(x)))
 
     manifest = mf.new_manifest("gguf-operators", "One aeronav GGUF block layer; for tests only.", out)
     q4_op, q8_op = AeronavQ41Linear.OPERATOR, AeronavQ80Embedding.OPERATOR
-    for variant, operator, c, sm, activations in [
-        (None, q4_op, codes, scale_min, None), ("bad_scales", q4_op, codes, scale_min[:, 1:], None),
-        ("q8_1", q4_op, codes, scale_min, "q8_1"), ("bad_activations", q4_op, codes, scale_min, "int8"),
-        ("q8_0", q8_op, q8, q8_d, None), ("bad_q8_0_scales", q8_op, q8, q8_d[:, 1:], None),
+    for variant, operator, c, sm, activations, epilogue in [
+        (None, q4_op, codes, scale_min, None, None), ("bad_scales", q4_op, codes, scale_min[:, 1:], None, None),
+        ("q8_1", q4_op, codes, scale_min, "q8_1", None), ("bad_activations", q4_op, codes, scale_min, "int8", None),
+        ("q8_0", q8_op, q8, q8_d, None, None), ("bad_q8_0_scales", q8_op, q8, q8_d[:, 1:], None, None),
+        ("swiglu", q4_op, gate_up_codes, gate_up_scale_min, None, "swiglu"),
+        ("swiglu_q8_1", q4_op, gate_up_codes, gate_up_scale_min, "q8_1", "swiglu"),
+        ("bad_epilogue", q4_op, gate_up_codes, gate_up_scale_min, None, "gelu"),
+        ("swiglu_odd_rows", q4_op, gate_up_codes[:-1], gate_up_scale_min[:-1], None, "swiglu"),
     ]:
-        model = layer_graph(operator, c, np.ascontiguousarray(sm), activations)
+        model = layer_graph(operator, c, np.ascontiguousarray(sm), activations, epilogue)
         path = out / f"block_linear{'_' + variant if variant else ''}.onnx"
         onnx.save(model, path)
         mf.add_graph(manifest, "projector", path, [value_info_spec(v) for v in model.graph.input],

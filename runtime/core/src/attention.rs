@@ -797,7 +797,7 @@ fn fold_lanes(mut acc: [f32; LANES]) -> f32 {
 /// `2^n` from the exponent bits. Below −87 the result is 0 (it would be a subnormal); NaN stays
 /// NaN.
 #[inline(always)]
-fn exp_nonpositive(x: f32) -> f32 {
+pub(crate) fn exp_nonpositive(x: f32) -> f32 {
     const LOG2_E: f32 = std::f32::consts::LOG2_E;
     // ln 2 in two parts, the first with few enough bits that n · LN2_HIGH is exact.
     const LN2_HIGH: f32 = 0.693_359_4;

@@ -22,6 +22,10 @@
 //! in a few instructions where converting them to floats took several times as many, which made
 //! the decoder's layers about twice as fast on one token (`tests::kernel_times`).
 //!
+//! `MatMulQ4_1` also takes a string attribute `epilogue`: `"none"` (or none) writes the products;
+//! `"swiglu"` takes the N rows as a gate layer's N/2 over an up layer's and writes
+//! `silu(gate) · up`, `[..., N/2]` (a feed-forward's activation inside the product, `Epilogue`).
+//!
 //! One token's products (one input row) use fused multiply-adds in a fixed order, in AVX-512 (F,
 //! BW, VL and VNNI, module `avx512`) or AVX2 + FMA where the CPU has them and in portable code
 //! (`f32::mul_add`) on other architectures: all give the same bits. On x86 without AVX2 and FMA, where `mul_add` is done in software, the portable
@@ -111,10 +115,11 @@ const COLUMNS_PER_TOKEN_TASK: usize = 64;
 const PROMPT_TASKS: usize = 4;
 
 thread_local! {
-    /// Each pool thread's output part and dequantised weights, kept between calls so that a
-    /// prompt's megabytes are not mapped anew for every layer.
-    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>)> = const {
-        std::cell::RefCell::new((Vec::new(), Vec::new()))
+    /// Each pool thread's output part, dequantised weights and (with the SwiGLU epilogue) the
+    /// up half's part, kept between calls so that a prompt's megabytes are not mapped anew for
+    /// every layer.
+    static SCRATCH: std::cell::RefCell<(Vec<f32>, Vec<f32>, Vec<f32>)> = const {
+        std::cell::RefCell::new((Vec::new(), Vec::new(), Vec::new()))
     };
 }
 
@@ -174,20 +179,27 @@ impl Operator for BlockMatMul {
 
     fn create_kernel<'attr>(&self, ctx: &KernelContext<'attr>) -> ort::Result<Self::Kernel<'attr>> {
         let format = self.0;
+        let error = |m: String| ort::Error::new(format!("{DOMAIN}.{}: {m}", format.operator()));
         let value = ctx.get::<String>("activations");
-        let activations = Activations::parse(format, value.as_deref())
-            .map_err(|m| ort::Error::new(format!("{DOMAIN}.{}: {m}", format.operator())))?;
+        let activations = Activations::parse(format, value.as_deref()).map_err(error)?;
+        let value = ctx.get::<String>("epilogue");
+        let epilogue = Epilogue::parse(format, value.as_deref()).map_err(error)?;
         Ok(Box::new(move |ctx: &ComputeContext| {
-            compute(ctx, format, activations)
+            compute(ctx, format, activations, epilogue)
         }))
     }
 }
 
 /// The kernel's entry: a panic (a bug here) becomes the node's error instead of unwinding into
 /// ONNX Runtime, which would abort the process.
-fn compute(ctx: &ComputeContext, format: Format, activations: Activations) -> ort::Result<()> {
+fn compute(
+    ctx: &ComputeContext,
+    format: Format,
+    activations: Activations,
+    epilogue: Epilogue,
+) -> ort::Result<()> {
     std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        compute_checked(ctx, format, activations)
+        compute_checked(ctx, format, activations, epilogue)
     }))
     .unwrap_or_else(|_| Err(panicked(format)))
 }
@@ -203,6 +215,7 @@ fn compute_checked(
     ctx: &ComputeContext,
     format: Format,
     activations: Activations,
+    epilogue: Epilogue,
 ) -> ort::Result<()> {
     let op = format.operator();
     let input = |i: usize, name: &str| {
@@ -228,8 +241,11 @@ fn compute_checked(
     let (s_shape, scale_min) = sm_input.try_extract_tensor::<f32>()?;
     let shape = Shapes::check(format, x_shape, c_shape, s_shape)
         .map_err(|m| ort::Error::new(format!("{DOMAIN}.{op}: {m}")))?;
+    let width = epilogue
+        .output_width(shape.n)
+        .map_err(|m| ort::Error::new(format!("{DOMAIN}.{op}: {m}")))?;
     let mut out_shape = x_shape.to_vec();
-    *out_shape.last_mut().expect("x has a last axis (checked)") = shape.n as i64;
+    *out_shape.last_mut().expect("x has a last axis (checked)") = width as i64;
     let mut y_value = ctx
         .output(0, out_shape)?
         .ok_or_else(|| ort::Error::new(format!("{DOMAIN}.{op}: output `y` is missing")))?;
@@ -249,20 +265,28 @@ fn compute_checked(
     let out = SharedOut(y.as_mut_ptr());
     let per_task = match shape.m {
         1 => COLUMNS_PER_TOKEN_TASK,
-        _ => shape.n.div_ceil(PROMPT_TASKS).next_multiple_of(LANES),
+        _ => width.div_ceil(PROMPT_TASKS).next_multiple_of(LANES),
     };
-    let tasks = shape.n.div_ceil(per_task);
+    let tasks = width.div_ceil(per_task);
     let failed = std::sync::atomic::AtomicBool::new(false);
     ctx.par_for(tasks, tasks, |task| {
         let first = task * per_task;
-        let columns = first..(first + per_task).min(shape.n);
+        let columns = first..(first + per_task).min(width);
         let run = || {
-            SCRATCH.with_borrow_mut(|(part, tile)| {
+            SCRATCH.with_borrow_mut(|(part, tile, up)| {
                 part.clear();
                 part.resize(shape.m * columns.len(), 0.0);
                 kernel.columns(&weights, &rows, columns.clone(), part, tile);
+                if epilogue == Epilogue::SwiGlu {
+                    // The same columns of the up half, N/2 rows further on.
+                    up.clear();
+                    up.resize(part.len(), 0.0);
+                    let ups = columns.start + width..columns.end + width;
+                    kernel.columns(&weights, &rows, ups, up, tile);
+                    swiglu(part, up);
+                }
                 // SAFETY: each task writes only its own columns of `y`, which outlives `par_for`.
-                unsafe { out.write_columns(shape.n, columns.clone(), part) };
+                unsafe { out.write_columns(width, columns.clone(), part) };
             })
         };
         // The tasks run on ONNX Runtime's threads, which a panic must not unwind.
@@ -273,6 +297,85 @@ fn compute_checked(
     match failed.into_inner() {
         true => Err(panicked(format)),
         false => Ok(()),
+    }
+}
+
+/// What `MatMulQ4_1` does with its products before writing them: the `epilogue` attribute.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Epilogue {
+    /// The products as they are (the attribute absent, or `"none"`): `[..., N]`.
+    None,
+    /// `"swiglu"`: the layer is a gate layer's N/2 rows stacked over an up layer's, and the output
+    /// is `silu(gate) · up`, `[..., N/2]`, with `silu(g) = g · σ(g)`. A feed-forward's split,
+    /// activation and product then take no nodes of their own: on one token those three small
+    /// nodes per layer cost about as much as the layer's products.
+    SwiGlu,
+}
+
+impl Epilogue {
+    /// The attribute's value, as a graph names it.
+    pub const fn attribute(self) -> &'static str {
+        match self {
+            Epilogue::None => "none",
+            Epilogue::SwiGlu => "swiglu",
+        }
+    }
+
+    fn parse(format: Format, value: Option<&str>) -> Result<Epilogue, String> {
+        match (format, value) {
+            (_, None | Some("none")) => Ok(Epilogue::None),
+            (Format::Q4_1, Some("swiglu")) => Ok(Epilogue::SwiGlu),
+            (Format::Q8_0, Some(v)) => Err(format!(
+                "attribute `epilogue` is {v:?}: this operator takes only \"none\" (or no attribute)"
+            )),
+            (Format::Q4_1, Some(v)) => Err(format!(
+                "attribute `epilogue` is {v:?}: expected \"none\" or \"swiglu\""
+            )),
+        }
+    }
+
+    /// The output's last axis for `n` weight rows.
+    fn output_width(self, n: usize) -> Result<usize, String> {
+        match self {
+            Epilogue::None => Ok(n),
+            Epilogue::SwiGlu if n.is_multiple_of(2) => Ok(n / 2),
+            Epilogue::SwiGlu => Err(format!(
+                "`codes` has {n} rows: the \"swiglu\" epilogue takes a gate half and an up half, \
+                 an even number of rows"
+            )),
+        }
+    }
+}
+
+/// `gate[i] ← silu(gate[i]) · up[i]`, with `σ(g)` from `e^−|g|`: `1 / (1 + e)` for `g ≥ 0`,
+/// `e / (1 + e)` below, so the exponential never overflows.
+fn swiglu(gate: &mut [f32], up: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::is_x86_feature_detected!("avx2") {
+        // SAFETY: AVX2 is present.
+        return unsafe { swiglu_avx2(gate, up) };
+    }
+    swiglu_portable(gate, up)
+}
+
+/// The same loop compiled for AVX2: eight lanes instead of SSE2's four (the same operations, so
+/// the same bits).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn swiglu_avx2(gate: &mut [f32], up: &[f32]) {
+    swiglu_portable(gate, up)
+}
+
+#[inline(always)]
+fn swiglu_portable(gate: &mut [f32], up: &[f32]) {
+    for (g, &u) in gate.iter_mut().zip(up) {
+        let e = crate::attention::exp_nonpositive(-g.abs());
+        let sigmoid = if *g >= 0.0 {
+            1.0 / (1.0 + e)
+        } else {
+            e / (1.0 + e)
+        };
+        *g = *g * sigmoid * u;
     }
 }
 
