@@ -224,8 +224,9 @@ pub struct Window {
 }
 
 /// Along one axis: the target positions in `span` (returned relative to its start) whose tap
-/// reads a source index in `changed`. The taps are monotonic in the position, so they form one
-/// range.
+/// reads a source index in `changed`. A tap reads `i0 ..= i1`, and both grow with the position,
+/// so those positions are one range: from the first whose `i1` reaches `changed` to the last
+/// whose `i0` is still inside it, found by bisection.
 fn touched_along(
     off: usize,
     new: usize,
@@ -235,19 +236,32 @@ fn touched_along(
     span: Range<usize>,
     changed: &Range<usize>,
 ) -> Range<usize> {
-    let (mut first, mut end) = (usize::MAX, 0);
-    for t in span.start.max(off)..span.end.min(off + new) {
-        let tap = Tap::new(((t - off) as f64 + 0.5) / scale, n_src, filter);
-        if changed.contains(&tap.i0) || changed.contains(&tap.i1) {
-            first = first.min(t - span.start);
-            end = t - span.start + 1;
-        }
+    let tap = |t: usize| Tap::new(((t - off) as f64 + 0.5) / scale, n_src, filter);
+    let (lo, hi) = (span.start.max(off), span.end.min(off + new));
+    if lo >= hi || changed.is_empty() {
+        return 0..0;
     }
-    if first == usize::MAX {
+    let first = partition_point(lo, hi, |t| tap(t).i1 < changed.start);
+    let end = partition_point(first, hi, |t| tap(t).i0 < changed.end);
+    if first >= end {
         0..0
     } else {
-        first..end
+        first - span.start..end - span.start
     }
+}
+
+/// The first position in `lo..hi` where `below` is false (`hi` when it never is); `below` must be
+/// true then false along the range.
+fn partition_point(mut lo: usize, mut hi: usize, below: impl Fn(usize) -> bool) -> usize {
+    while lo < hi {
+        let mid = lo + (hi - lo) / 2;
+        if below(mid) {
+            lo = mid + 1;
+        } else {
+            hi = mid;
+        }
+    }
+    lo
 }
 
 #[cfg(test)]
@@ -336,6 +350,32 @@ mod tests {
                     proptest::prop_assert_eq!(&out[i..i + 3], &expected[..]);
                 }
             }
+        }
+    }
+
+    proptest::proptest! {
+        /// The bisection finds exactly the positions a scan of every tap finds.
+        #[test]
+        fn touched_positions_are_those_whose_taps_read_the_changed_pixels(
+            (src, height, target) in (1usize..60, 1usize..60, 1usize..200),
+            (a, len) in (0usize..60, 0usize..20),
+            (start, width) in (0usize..200, 1usize..200),
+            bilinear in proptest::bool::ANY,
+        ) {
+            let filter = if bilinear { Filter::Bilinear } else { Filter::Nearest };
+            // Taller sources are padded along x: positions before `off_u` read nothing.
+            let fit = Fit::resize_and_pad(src, height, target, target);
+            let changed = a..a + len;
+            let span = start..start + width;
+            let got = touched_along(fit.off_u, fit.new_w, fit.scale_u(), src, filter, span.clone(), &changed);
+            let scanned: Vec<usize> = (span.start.max(fit.off_u)..span.end.min(fit.off_u + fit.new_w))
+                .filter(|&t| {
+                    let tap = Tap::new(((t - fit.off_u) as f64 + 0.5) / fit.scale_u(), src, filter);
+                    changed.contains(&tap.i0) || changed.contains(&tap.i1)
+                })
+                .map(|t| t - span.start)
+                .collect();
+            proptest::prop_assert_eq!(got.collect::<Vec<_>>(), scanned);
         }
     }
 
