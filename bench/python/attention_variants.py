@@ -33,7 +33,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--bundle", type=Path, default=Path("models/default"))
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--twin", choices=["gqa", "unfused"], default="gqa")
+    parser.add_argument("--twin", choices=["gqa", "unfused", "reshaped"], default="gqa")
     args = parser.parse_args()
     import gguf
     import onnx
@@ -54,7 +54,9 @@ def main() -> int:
             os.link(item, args.out / item.name)
 
     twin = args.twin
-    kernels = {"gqa": {"attention_op": "onnxruntime"}, "unfused": {"attention_op": "aeronav", "swiglu_epilogue": False}}
+    kernels = {"gqa": {"attention_op": "onnxruntime"},
+               "unfused": {"attention_op": "aeronav", "swiglu_epilogue": False},
+               "reshaped": {"attention_op": "aeronav", "attention_rows": False}}
     model, _ = smollm.build_decoder(gguf.GGUFReader(str(gguf_path)), quantised=True, attention="fused",
                                     q4_kernel="aeronav", **kernels[twin])
     smollm.save_with_external_data(model, args.out / f"decoder_q4_aeronav_{twin}.onnx", f"decoder_q4_aeronav_{twin}.onnx.data")

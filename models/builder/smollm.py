@@ -381,7 +381,7 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
                   q4_accuracy_level: int | None = None,
                   attention: str = "fused", q4_kernel: str = "matmulnbits",
                   attention_op: str = "onnxruntime",
-                  swiglu_epilogue: bool = True) -> tuple[onnx.ModelProto, LlamaConfig]:
+                  swiglu_epilogue: bool = True, attention_rows: bool = True) -> tuple[onnx.ModelProto, LlamaConfig]:
     """The decoder graph. ``attention="fused"`` runs each layer's rotary embedding, cache append and
     grouped-query attention as one com.microsoft ``GroupQueryAttention`` node; ``"ops"`` spells
     them out in standard ONNX operators (about 30 nodes a layer, whose per-node cost dominated
@@ -393,7 +393,8 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
     aeronav's 4-bit operator and ``swiglu_epilogue`` (fused only), each feed-forward's gate and up
     layers are one ``MatMulQ4_1`` with ``epilogue="swiglu"``, which gives silu(gate) * up itself:
     no split, activation and product nodes (three per layer, whose per-node cost on one token is
-    about that of the layer's products)."""
+    about that of the layer's products). With ``attention_rows``, aeronav's attention operator takes
+    and gives token rows [B * S, ...], without the two reshapes a layer GroupQueryAttention needs."""
     if q4_kernel not in Q4_KERNELS:
         raise DecoderBuildError(f"q4_kernel {q4_kernel!r}: expected one of {Q4_KERNELS}")
     if attention not in ATTENTION_KINDS:
@@ -556,8 +557,10 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
         # Token rows [B * S, width] throughout, so each 4-bit layer's block-offset correction is a
         # Gemm that adds into the kernel's output; [B, S, ...] only around the attention.
         rows = g.op("Reshape", [hidden, g.const([-1, c.width])], name="token_rows")
-        batch_seq = g.op("Shape", ["input_ids"], name="batch_seq")
-        per_token = g.op("Concat", [batch_seq, g.const([-1])], name="per_token_shape", axis=0)
+        rows_attention = attention_op == "aeronav" and attention_rows
+        if not rows_attention:
+            batch_seq = g.op("Shape", ["input_ids"], name="batch_seq")
+            per_token = g.op("Concat", [batch_seq, g.const([-1])], name="per_token_shape", axis=0)
         x = rms_norm(rows, layer_names(0)["attn_norm"], "layers.0.input_norm")
         delta = None
         for i in range(c.layers):
@@ -566,19 +569,23 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
             if delta is not None:
                 x, rows = skip_norm(rows, delta, n["attn_norm"], p + "input_norm")
             qkv = stacked_linear(linear, x, p + "qkv_proj", qkv_weights(n))
-            inputs = [g.op("Reshape", [qkv, per_token], name=p + "qkv_tokens"), "", "",
+            # aeronav's operator takes the token rows as they are; GroupQueryAttention wants [B, S, ...].
+            tokens = qkv if rows_attention else g.op("Reshape", [qkv, per_token], name=p + "qkv_tokens")
+            inputs = [tokens, "", "",
                       f"past_key_values.{i}.key", f"past_key_values.{i}.value", seqlens_k, total_i32,
                       cos_cache, sin_cache, "", padding_bias]
             outputs = [p + "context", f"present.{i}.key", f"present.{i}.value"]
             if attention_op == "aeronav":
-                # Always rotary, in GroupQueryAttention's half-split layout.
+                # Always rotary, in GroupQueryAttention's half-split layout; the output is token rows.
                 context, _, _ = g.op("CachedAttention", inputs, name=p + "attention", domain=AeronavQ41Linear.DOMAIN,
                                      outputs=3, out=outputs, num_heads=c.heads, kv_num_heads=c.kv_heads)
+                if not rows_attention:
+                    context = g.op("Reshape", [context, g.const([-1, c.width])], name=p + "context_rows")
             else:
                 context, _, _ = g.op("GroupQueryAttention", inputs, name=p + "attention", domain="com.microsoft",
                                      outputs=3, out=outputs, num_heads=c.heads, kv_num_heads=c.kv_heads,
                                      do_rotary=1, rotary_interleaved=0)
-            context = g.op("Reshape", [context, g.const([-1, c.width])], name=p + "context_rows")
+                context = g.op("Reshape", [context, g.const([-1, c.width])], name=p + "context_rows")
             attn = linear(context, p + "o_proj", weights[n["attn_output"]], raw_of(n["attn_output"]))
             x, rows = skip_norm(rows, attn, n["ffn_norm"], p + "post_attention_norm")
             gate_up = [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])), (weights[n["ffn_up"]], raw_of(n["ffn_up"]))]

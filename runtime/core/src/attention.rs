@@ -12,7 +12,9 @@
 //! one of three runs (`bench/src/bin/decoder_ab.rs`, `bench/results/session19/attention_ab.txt`).
 //!
 //! Inputs (in GroupQueryAttention's order; the three it leaves out must be absent):
-//! 0. `qkv` f32 [B, S, (H + 2·KV)·D]: each token's queries, keys and values, packed;
+//! 0. `qkv` f32 [B, S, (H + 2·KV)·D]: each token's queries, keys and values, packed; or as
+//!    token rows, [B·S, (H + 2·KV)·D], with B read from `past_key` (the decoder's layers work on
+//!    token rows, and two reshape nodes a layer cost a decoded token more than they do);
 //! 1. – 2. (absent: keys and values come packed);
 //! 3. – 4. `past_key`, `past_value` f32 [B, KV, P, D]: the cache, whose first `kv_len − S`
 //!    positions hold the earlier tokens;
@@ -24,7 +26,7 @@
 //! 10. `attention_bias` f32 [B or 1, 1, S, T]: added to the scaled scores (the padding mask).
 //!
 //! Attributes `num_heads` H and `kv_num_heads` KV; query head h reads key/value head
-//! `h / (H / KV)`. Outputs: `output` f32 [B, S, H·D]; `present_key`, `present_value` f32
+//! `h / (H / KV)`. Outputs: `output` f32 [B, S, H·D] ([B·S, H·D] for token rows); `present_key`, `present_value` f32
 //! [B, KV, max(P, T), D]. When the caller binds the same buffer as past and present (the
 //! generator's cache in place), the new positions are written into it and nothing is copied.
 //!
@@ -131,6 +133,8 @@ struct Dims {
     positions: usize,
     /// Whether the bias has one row per batch row (else one for all).
     bias_per_row: bool,
+    /// Whether `qkv` (and so `output`) came as token rows, [B·S, …].
+    token_rows: bool,
 }
 
 fn compute(ctx: &ComputeContext, q_heads: usize, kv_heads: usize) -> ort::Result<()> {
@@ -182,8 +186,13 @@ fn compute(ctx: &ComputeContext, q_heads: usize, kv_heads: usize) -> ort::Result
         (past_key.as_ptr(), past_key.len()),
         (past_value.as_ptr(), past_value.len()),
     );
+    let width = dims.q_heads * dims.head;
+    let out_shape = match dims.token_rows {
+        true => vec![dims.batch * dims.seq, width],
+        false => vec![dims.batch, dims.seq, width],
+    };
     let mut out_value = ctx
-        .output(0, [dims.batch, dims.seq, dims.q_heads * dims.head])?
+        .output(0, out_shape)?
         .ok_or_else(|| op_error("output `output` is missing".into()))?;
     let (_, out) = out_value.try_extract_tensor_mut::<f32>()?;
     let present_shape = [dims.batch, dims.kv_heads, dims.present, dims.head];
@@ -280,11 +289,23 @@ struct Shapes<'a> {
 
 fn check((q_heads, kv_heads): (usize, usize), s: Shapes) -> Result<Dims, String> {
     let positive = |v: &[i64]| v.iter().all(|&d| d > 0);
-    let (batch, seq, width) = match s.qkv {
-        &[b, n, w] if positive(&[b, n, w]) => (b as usize, n as usize, w as usize),
+    let rows_batch = match s.past_key {
+        &[b, ..] if b > 0 => b,
+        _ => 0,
+    };
+    let (batch, seq, width, token_rows) = match s.qkv {
+        &[b, n, w] if positive(&[b, n, w]) => (b as usize, n as usize, w as usize, false),
+        &[r, w] if positive(&[r, w]) && rows_batch > 0 && r % rows_batch == 0 => (
+            rows_batch as usize,
+            (r / rows_batch) as usize,
+            w as usize,
+            true,
+        ),
         other => {
             return Err(format!(
-                "`qkv` is {other:?}: expected f32 [B, S, (H + 2 KV) D]"
+                "`qkv` is {other:?}: expected f32 [B, S, (H + 2 KV) D], or [B·S, (H + 2 KV) D] \
+                 with B the batch of `past_key` ({:?})",
+                s.past_key
             ))
         }
     };
@@ -363,6 +384,7 @@ fn check((q_heads, kv_heads): (usize, usize), s: Shapes) -> Result<Dims, String>
         present: past.max(total),
         positions: table[0] as usize,
         bias_per_row,
+        token_rows,
     })
 }
 
@@ -1065,6 +1087,30 @@ mod tests {
         };
         let d = check((6, 2), ok).unwrap();
         assert_eq!((d.head, d.present, d.positions), (32, 6, 16));
+        assert!(!d.token_rows);
+        // The same as token rows: B from `past_key`, S from the rows.
+        let rows = Shapes {
+            qkv: &[4, 10 * 32],
+            past_key: &[2, 2, 4, 32],
+            past_value: &[2, 2, 4, 32],
+            seqlens: 2,
+            bias: &[2, 1, 2, 6],
+            ..ok
+        };
+        let r = check((6, 2), rows).unwrap();
+        assert_eq!((r.batch, r.seq, r.head, r.token_rows), (2, 2, 32, true));
+        let e = check(
+            (6, 2),
+            Shapes {
+                qkv: &[3, 10 * 32],
+                ..rows
+            },
+        )
+        .unwrap_err();
+        assert!(
+            e.contains("`qkv` is [3, 320]") && e.contains("[B·S, (H + 2 KV) D]"),
+            "{e}"
+        );
         let e = check(
             (6, 2),
             Shapes {
