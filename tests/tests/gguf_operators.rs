@@ -101,20 +101,25 @@ fn the_operators_compute_their_blocks_and_name_the_input_that_does_not_fit() {
     );
 }
 
+/// The error of loading the bundle with `variant` as its projector.
+fn load_error(dir: &Path, variant: &str) -> String {
+    let options = LoadOptions {
+        graph_cache: GraphCache::Off,
+        variants: [("projector".to_string(), variant.to_string())].into(),
+        ..LoadOptions::default()
+    };
+    match Bundle::open(dir).unwrap().load(&options) {
+        Ok(_) => panic!("the graph of variant {variant} loaded"),
+        Err(e) => e.to_string(),
+    }
+}
+
 /// An `activations` attribute the operator does not know fails the graph's loading, naming the
 /// attribute and the values it takes.
 #[test]
 fn an_unknown_activations_attribute_is_refused_by_name() {
     let dir = probe_bundle();
-    let options = LoadOptions {
-        graph_cache: GraphCache::Off,
-        variants: [("projector".to_string(), "bad_activations".to_string())].into(),
-        ..LoadOptions::default()
-    };
-    let message = match Bundle::open(dir.path()).unwrap().load(&options) {
-        Ok(_) => panic!("the graph with activations = \"int8\" loaded"),
-        Err(e) => e.to_string(),
-    };
+    let message = load_error(dir.path(), "bad_activations");
     assert!(
         message.contains("MatMulQ4_1")
             && message.contains("`activations` is \"int8\"")
@@ -128,15 +133,7 @@ fn an_unknown_activations_attribute_is_refused_by_name() {
 #[test]
 fn an_unknown_epilogue_is_refused_by_name() {
     let dir = probe_bundle();
-    let options = LoadOptions {
-        graph_cache: GraphCache::Off,
-        variants: [("projector".to_string(), "bad_epilogue".to_string())].into(),
-        ..LoadOptions::default()
-    };
-    let message = match Bundle::open(dir.path()).unwrap().load(&options) {
-        Ok(_) => panic!("the graph with epilogue = \"gelu\" loaded"),
-        Err(e) => e.to_string(),
-    };
+    let message = load_error(dir.path(), "bad_epilogue");
     assert!(
         message.contains("MatMulQ4_1")
             && message.contains("`epilogue` is \"gelu\"")
