@@ -88,6 +88,10 @@ pub fn preprocess_into(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut Vec<
 /// computed once per column, and each source row is mixed along x once and kept for the next
 /// output row that reads it.
 pub fn preprocess_to(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32]) {
+    preprocess_with(RowLoops::detect(), img, pp, out)
+}
+
+fn preprocess_with(loops: RowLoops, img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32]) {
     let (w, h) = (pp.width as usize, pp.height as usize);
     let plane = w * h;
     assert_eq!(out.len(), 3 * plane, "preprocess_to: output slice length");
@@ -104,12 +108,7 @@ pub fn preprocess_to(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32])
     if img.width == w && img.height == h {
         // Same size: both filters sample each pixel exactly (bilinear weights are 1 and 0).
         for (y, ((r, g), b)) in out_rows.enumerate() {
-            let pixels = row(y).chunks_exact(3);
-            for (((p, r), g), b) in pixels.zip(r).zip(g.iter_mut()).zip(b.iter_mut()) {
-                *r = (p[0] as f32 - mean[0]) * inv_std[0];
-                *g = (p[1] as f32 - mean[1]) * inv_std[1];
-                *b = (p[2] as f32 - mean[2]) * inv_std[2];
-            }
+            loops.normalise([r, g, b], row(y), mean, inv_std);
         }
         return;
     }
@@ -137,13 +136,18 @@ pub fn preprocess_to(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32])
             }
         }
         ResizeFilter::Bilinear => {
-            scratch.taps.clear();
-            scratch.taps.extend((0..w).map(|x| {
+            scratch.taps.set(w, |x| {
                 let fx = ((x as f32 + 0.5) * sx - 0.5).clamp(0.0, (img.width - 1) as f32);
                 let (x0, tx) = (fx.floor() as usize, fx - fx.floor());
-                (3 * x0, 3 * (x0 + 1).min(img.width - 1), tx)
-            }));
-            let Scratch { taps, mixed, .. } = scratch;
+                (x0, (x0 + 1).min(img.width - 1), tx)
+            });
+            scratch.source.resize(3 * img.width, 0.0);
+            let Scratch {
+                taps,
+                mixed,
+                source,
+                ..
+            } = scratch;
             for m in mixed.iter_mut() {
                 m.row = usize::MAX;
                 m.values.resize(3 * w, 0.0);
@@ -157,27 +161,173 @@ pub fn preprocess_to(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32])
                     if mixed[1].row == y0 {
                         mixed.swap(0, 1);
                     } else {
-                        mixed[0].mix(y0, row(y0), taps);
+                        mixed[0].mix(y0, row(y0), taps, source, loops);
                     }
                 }
                 if mixed[1].row != y1 {
-                    mixed[1].mix(y1, row(y1), taps);
+                    mixed[1].mix(y1, row(y1), taps, source, loops);
                 }
                 let (top, bottom) = (&mixed[0].values, &mixed[1].values);
-                for (k, (out, (mean, inv_std))) in [r, g, b]
-                    .into_iter()
-                    .zip(mean.iter().zip(inv_std))
-                    .enumerate()
-                {
+                for (k, out) in [r, g, b].into_iter().enumerate() {
                     let (top, bottom) = (&top[k * w..(k + 1) * w], &bottom[k * w..(k + 1) * w]);
-                    for ((o, &t), &u) in out.iter_mut().zip(top).zip(bottom) {
-                        let v = t * (1.0 - ty) + u * ty;
-                        *o = (v - mean) * inv_std;
-                    }
+                    loops.blend(out, (top, bottom), ty, mean[k], inv_std[k]);
                 }
             }
         }
     });
+}
+
+/// The row loops of [`preprocess_to`], compiled for AVX2 where the CPU has it: eight lanes
+/// instead of the baseline's four. Each lane does the portable loop's operations in its order
+/// (nothing is fused or reassociated), so the values are the same bits.
+#[derive(Debug, Clone, Copy)]
+enum RowLoops {
+    Portable,
+    #[cfg(target_arch = "x86_64")]
+    Avx2,
+}
+
+impl RowLoops {
+    fn detect() -> RowLoops {
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("avx2") {
+            return RowLoops::Avx2;
+        }
+        RowLoops::Portable
+    }
+
+    /// One row of RGB pixels into the three planes' rows, normalised.
+    fn normalise(self, planes: [&mut [f32]; 3], pixels: &[u8], mean: [f32; 3], inv_std: [f32; 3]) {
+        match self {
+            RowLoops::Portable => normalise_row(planes, pixels, mean, inv_std),
+            // SAFETY: `detect` saw AVX2 on this CPU.
+            #[cfg(target_arch = "x86_64")]
+            RowLoops::Avx2 => unsafe { normalise_row_avx2(planes, pixels, mean, inv_std) },
+        }
+    }
+
+    /// One plane's row mixed along x: `out[x] = plane[first[x]] · (1 − t) + plane[second[x]] · t`.
+    fn interpolate(self, out: &mut [f32], plane: &[f32], taps: &Taps) {
+        match self {
+            RowLoops::Portable => interpolate_row(out, plane, taps),
+            // SAFETY: as in `normalise`; every tap is a column of `plane` (`Taps::set` clamps
+            // them to the source's width, which is the plane's length).
+            #[cfg(target_arch = "x86_64")]
+            RowLoops::Avx2 => unsafe { interpolate_row_avx2(out, plane, taps) },
+        }
+    }
+
+    /// One output row of one plane: two rows mixed along x, mixed along y, normalised.
+    fn blend(self, out: &mut [f32], rows: (&[f32], &[f32]), ty: f32, mean: f32, inv_std: f32) {
+        match self {
+            RowLoops::Portable => blend_rows(out, rows, ty, mean, inv_std),
+            // SAFETY: as in `normalise`.
+            #[cfg(target_arch = "x86_64")]
+            RowLoops::Avx2 => unsafe { blend_rows_avx2(out, rows, ty, mean, inv_std) },
+        }
+    }
+}
+
+#[inline(always)]
+fn normalise_row([r, g, b]: [&mut [f32]; 3], pixels: &[u8], mean: [f32; 3], inv_std: [f32; 3]) {
+    let pixels = pixels.chunks_exact(3);
+    for (((p, r), g), b) in pixels.zip(r).zip(g.iter_mut()).zip(b.iter_mut()) {
+        *r = (p[0] as f32 - mean[0]) * inv_std[0];
+        *g = (p[1] as f32 - mean[1]) * inv_std[1];
+        *b = (p[2] as f32 - mean[2]) * inv_std[2];
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn normalise_row_avx2(
+    planes: [&mut [f32]; 3],
+    pixels: &[u8],
+    mean: [f32; 3],
+    inv_std: [f32; 3],
+) {
+    normalise_row(planes, pixels, mean, inv_std)
+}
+
+fn interpolate_row(out: &mut [f32], plane: &[f32], taps: &Taps) {
+    let weights = taps.first_weight.iter().zip(&taps.second_weight);
+    let columns = taps.first.iter().zip(&taps.second);
+    for ((o, (&a, &c)), (&wa, &wc)) in out.iter_mut().zip(columns).zip(weights) {
+        *o = plane[a as usize] * wa + plane[c as usize] * wc;
+    }
+}
+
+/// [`interpolate_row`] eight columns at a time. The taps only move right, so eight columns'
+/// pixels usually lie within 16 of the first: two loads of the plane hold them, and a permute
+/// of each plus a blend put each lane's pixel in place (with gathers instead, the 240² → 224²
+/// resize took 128 µs on Zen 5, against 60 – 82 µs; `preprocess_speed`).
+/// A group whose pixels spread wider (a shrink by about two or more) is mixed one by one.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn interpolate_row_avx2(out: &mut [f32], plane: &[f32], taps: &Taps) {
+    use std::arch::x86_64::*;
+    let w = out.len();
+    assert!(taps.first.len() == w && taps.second.len() == w);
+    assert!(taps.first_weight.len() == w && taps.second_weight.len() == w);
+    let seven = _mm256_set1_epi32(7);
+    // The lane's pixel from the window [low, high] at `index` (0 – 15).
+    let pick = |low: __m256, high: __m256, index: __m256i| {
+        let from_high = _mm256_castsi256_ps(_mm256_cmpgt_epi32(index, seven));
+        _mm256_blendv_ps(
+            _mm256_permutevar8x32_ps(low, index),
+            _mm256_permutevar8x32_ps(high, index),
+            from_high,
+        )
+    };
+    let mut x = 0;
+    while x < w {
+        let base = taps.first[x] as usize;
+        let fits =
+            x + 8 <= w && base + 16 <= plane.len() && (taps.second[x + 7] as usize) < base + 16;
+        if !fits {
+            let (a, c) = (taps.first[x] as usize, taps.second[x] as usize);
+            out[x] = plane[a] * taps.first_weight[x] + plane[c] * taps.second_weight[x];
+            x += 1;
+            continue;
+        }
+        let window = plane.as_ptr().add(base);
+        let (low, high) = (_mm256_loadu_ps(window), _mm256_loadu_ps(window.add(8)));
+        let offset = _mm256_set1_epi32(base as i32);
+        let index = |v: &[i32]| {
+            _mm256_sub_epi32(
+                _mm256_loadu_si256(v.as_ptr().add(x) as *const __m256i),
+                offset,
+            )
+        };
+        let a = pick(low, high, index(&taps.first));
+        let c = pick(low, high, index(&taps.second));
+        let v = _mm256_add_ps(
+            _mm256_mul_ps(a, _mm256_loadu_ps(taps.first_weight.as_ptr().add(x))),
+            _mm256_mul_ps(c, _mm256_loadu_ps(taps.second_weight.as_ptr().add(x))),
+        );
+        _mm256_storeu_ps(out.as_mut_ptr().add(x), v);
+        x += 8;
+    }
+}
+
+#[inline(always)]
+fn blend_rows(out: &mut [f32], (top, bottom): (&[f32], &[f32]), ty: f32, mean: f32, inv_std: f32) {
+    for ((o, &t), &u) in out.iter_mut().zip(top).zip(bottom) {
+        let v = t * (1.0 - ty) + u * ty;
+        *o = (v - mean) * inv_std;
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn blend_rows_avx2(
+    out: &mut [f32],
+    rows: (&[f32], &[f32]),
+    ty: f32,
+    mean: f32,
+    inv_std: f32,
+) {
+    blend_rows(out, rows, ty, mean, inv_std)
 }
 
 /// Per-thread buffers of [`preprocess_to`], kept so that a step allocates nothing.
@@ -185,10 +335,42 @@ pub fn preprocess_to(img: &ImageView<'_>, pp: &ImagePreprocess, out: &mut [f32])
 struct Scratch {
     /// Nearest: the byte offset of each output column's source pixel.
     columns: Vec<usize>,
-    /// Bilinear: per output column, the byte offsets of the two source pixels and the weight.
-    taps: Vec<(usize, usize, f32)>,
+    /// Bilinear: per output column, the two source pixels and their weights.
+    taps: Taps,
+    /// Bilinear: the source row being mixed, as planes of red, green, blue.
+    source: Vec<f32>,
     /// Bilinear: two source rows mixed along x, as planes of red, green, blue.
     mixed: [MixedRow; 2],
+}
+
+/// The bilinear filter's taps along x, one entry per output column in each vector.
+#[derive(Default)]
+struct Taps {
+    /// The first source pixel's column, and the second's (the same at the right edge).
+    first: Vec<i32>,
+    second: Vec<i32>,
+    /// `1 − t` and `t`: the weights of the first and the second pixel.
+    first_weight: Vec<f32>,
+    second_weight: Vec<f32>,
+}
+
+impl Taps {
+    fn set(&mut self, w: usize, tap: impl Fn(usize) -> (usize, usize, f32)) {
+        for v in [&mut self.first, &mut self.second] {
+            v.clear();
+        }
+        for v in [&mut self.first_weight, &mut self.second_weight] {
+            v.clear();
+        }
+        for x in 0..w {
+            let (x0, x1, tx) = tap(x);
+            // Image sides are far below 2³¹ pixels (an RGB row of that many would not fit).
+            self.first.push(x0 as i32);
+            self.second.push(x1 as i32);
+            self.first_weight.push(1.0 - tx);
+            self.second_weight.push(tx);
+        }
+    }
 }
 
 #[derive(Default)]
@@ -198,14 +380,19 @@ struct MixedRow {
 }
 
 impl MixedRow {
-    fn mix(&mut self, y: usize, src: &[u8], taps: &[(usize, usize, f32)]) {
-        let w = taps.len();
-        let (r, rest) = self.values.split_at_mut(w);
-        let (g, b) = rest.split_at_mut(w);
-        for (((&(a, c, tx), r), g), b) in taps.iter().zip(r).zip(g).zip(b) {
-            *r = src[a] as f32 * (1.0 - tx) + src[c] as f32 * tx;
-            *g = src[a + 1] as f32 * (1.0 - tx) + src[c + 1] as f32 * tx;
-            *b = src[a + 2] as f32 * (1.0 - tx) + src[c + 2] as f32 * tx;
+    /// Source row `y` (`src`, RGB) mixed along x into the row's planes; `source` holds the row
+    /// as planes meanwhile.
+    fn mix(&mut self, y: usize, src: &[u8], taps: &Taps, source: &mut [f32], loops: RowLoops) {
+        let (w, src_w) = (taps.first.len(), source.len() / 3);
+        let (sr, rest) = source.split_at_mut(src_w);
+        let (sg, sb) = rest.split_at_mut(src_w);
+        // (x − 0) · 1 is x exactly: the row's bytes as floats.
+        loops.normalise([sr, sg, sb], src, [0.0; 3], [1.0; 3]);
+        for (plane, out) in source
+            .chunks_exact(src_w)
+            .zip(self.values.chunks_exact_mut(w))
+        {
+            loops.interpolate(out, plane, taps);
         }
         self.row = y;
     }
@@ -327,6 +514,10 @@ mod tests {
             (100, 60, 301, 32, 48),
             (7, 5, 21, 19, 23),
             (1, 1, 3, 4, 4),
+            // Eight columns' pixels within 16 of the first but for a few groups (a shrink of
+            // about 2), and a width that leaves a tail of 5.
+            (447, 90, 447 * 3 + 1, 229, 61),
+            (17, 3, 51, 16, 2),
         ];
         for (iw, ih, stride, w, h) in cases {
             let data: Vec<u8> = (0..stride * ih).map(|_| byte()).collect();
@@ -335,17 +526,22 @@ mod tests {
                 let mut p = pp(w, h, filter);
                 p.mean = [123.7, 116.3, 103.5];
                 p.std = [58.4, 57.1, 57.4];
+                let want = per_pixel(&img, &p);
+                for loops in [RowLoops::Portable, RowLoops::detect()] {
+                    let mut out = vec![9.0; want.len()];
+                    preprocess_with(loops, &img, &p, &mut out);
+                    let same = out
+                        .iter()
+                        .zip(&want)
+                        .all(|(a, b)| a.to_bits() == b.to_bits());
+                    assert!(
+                        same,
+                        "{iw}×{ih} (stride {stride}) → {w}×{h}, {filter:?}, {loops:?}"
+                    );
+                }
                 let mut out = vec![9.0; 3];
                 preprocess_into(&img, &p, &mut out);
-                let want = per_pixel(&img, &p);
-                let same = out
-                    .iter()
-                    .zip(&want)
-                    .all(|(a, b)| a.to_bits() == b.to_bits());
-                assert!(
-                    same && out.len() == want.len(),
-                    "{iw}×{ih} (stride {stride}) → {w}×{h}, {filter:?}"
-                );
+                assert_eq!(out.len(), want.len());
             }
         }
     }
