@@ -4,7 +4,7 @@
 //! per token with its quartiles and median prefill, over the rounds after two warm-up rounds, and
 //! which variants generated the same tokens.
 //!
-//! `cargo run --release -p aeronav-bench --bin decoder_ab -- --variants A,B[,…] [--bundle models/default] [--rounds 24] [--tokens 60]`
+//! `cargo run --release -p aeronav-bench --bin decoder_ab -- --variants A,B[,…] [--bundle models/default] [--rounds 24] [--tokens 60] [--threads N]`
 //!
 //! `bench/python/attention_variants.py` makes a bundle whose variants differ only in the attention
 //! kernel.
@@ -24,14 +24,15 @@ fn quartiles(mut v: Vec<f64>) -> (f64, f64, f64) {
 }
 
 fn main() {
-    let (mut bundle, mut variants, mut rounds, mut tokens) = (
+    let (mut bundle, mut variants, mut rounds, mut tokens, mut threads) = (
         PathBuf::from("models/default"),
         Vec::new(),
         24usize,
         60usize,
+        None,
     );
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: decoder_ab --variants A,B[,…] [--bundle DIR] [--rounds N] [--tokens N]";
+    let usage = "usage: decoder_ab --variants A,B[,…] [--bundle DIR] [--rounds N] [--tokens N] [--threads N]";
     let mut i = 0;
     while i < args.len() {
         let value = args
@@ -48,6 +49,7 @@ fn main() {
             "--variants" => variants = value.split(',').map(str::to_string).collect(),
             "--rounds" => rounds = number() + WARM_UP,
             "--tokens" => tokens = number(),
+            "--threads" => threads = Some(number()),
             other => panic!("unknown argument `{other}`; {usage}"),
         }
         i += 2;
@@ -60,6 +62,7 @@ fn main() {
         .map(|v| {
             let mut options = LoadOptions::default();
             options.variants.insert("decoder".into(), v.clone());
+            options.intra_threads = threads;
             let loaded = Bundle::open(&bundle)
                 .and_then(|b| b.load(&options))
                 .unwrap_or_else(|e| panic!("opening {} with decoder {v}: {e}", bundle.display()));
