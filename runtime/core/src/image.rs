@@ -261,7 +261,7 @@ fn interpolate_row(out: &mut [f32], plane: &[f32], taps: &Taps) {
 /// pixels usually lie within 16 of the first: two loads of the plane hold them, and a permute
 /// of each plus a blend put each lane's pixel in place (with gathers instead, the 240² → 224²
 /// resize took 128 µs on Zen 5, against 60 – 82 µs; `preprocess_speed`).
-/// A group whose pixels spread wider (a shrink by about two or more) is mixed one by one.
+/// A group whose pixels spread wider (a shrink by more than about 1.8) is mixed one by one.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 unsafe fn interpolate_row_avx2(out: &mut [f32], plane: &[f32], taps: &Taps) {
@@ -514,8 +514,8 @@ mod tests {
             (100, 60, 301, 32, 48),
             (7, 5, 21, 19, 23),
             (1, 1, 3, 4, 4),
-            // Eight columns' pixels within 16 of the first but for a few groups (a shrink of
-            // about 2), and a width that leaves a tail of 5.
+            // Eight columns' pixels within 16 of the first but for some groups (a shrink of
+            // about 1.95), and a width that leaves a tail of 5.
             (447, 90, 447 * 3 + 1, 229, 61),
             (17, 3, 51, 16, 2),
         ];
