@@ -210,8 +210,7 @@ impl RowLoops {
     fn interpolate(self, out: &mut [f32], plane: &[f32], taps: &Taps) {
         match self {
             RowLoops::Portable => interpolate_row(out, plane, taps),
-            // SAFETY: as in `normalise`; every tap is a column of `plane` (`Taps::set` clamps
-            // them to the source's width, which is the plane's length).
+            // SAFETY: as in `normalise`; the vector loads are checked against `plane`'s length.
             #[cfg(target_arch = "x86_64")]
             RowLoops::Avx2 => unsafe { interpolate_row_avx2(out, plane, taps) },
         }
@@ -259,8 +258,8 @@ fn interpolate_row(out: &mut [f32], plane: &[f32], taps: &Taps) {
 
 /// [`interpolate_row`] eight columns at a time. The taps only move right, so eight columns'
 /// pixels usually lie within 16 of the first: two loads of the plane hold them, and a permute
-/// of each plus a blend put each lane's pixel in place (with gathers instead, the 240² → 224²
-/// resize took 128 µs on Zen 5, against 60 – 82 µs; `preprocess_speed`).
+/// of each plus a blend put each lane's pixel in place (AVX2 gathers were hardly faster than the
+/// portable loop on Zen 5).
 /// A group whose pixels spread wider (a shrink by more than about 1.8) is mixed one by one.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
@@ -282,8 +281,11 @@ unsafe fn interpolate_row_avx2(out: &mut [f32], plane: &[f32], taps: &Taps) {
     let mut x = 0;
     while x < w {
         let base = taps.first[x] as usize;
-        let fits =
-            x + 8 <= w && base + 16 <= plane.len() && (taps.second[x + 7] as usize) < base + 16;
+        // Both loads stay inside `plane`, whatever the taps hold.
+        let fits = x + 8 <= w
+            && plane.len() >= 16
+            && base <= plane.len() - 16
+            && (taps.second[x + 7] as usize) < base + 16;
         if !fits {
             let (a, c) = (taps.first[x] as usize, taps.second[x] as usize);
             out[x] = plane[a] * taps.first_weight[x] + plane[c] * taps.second_weight[x];
@@ -356,12 +358,10 @@ struct Taps {
 
 impl Taps {
     fn set(&mut self, w: usize, tap: impl Fn(usize) -> (usize, usize, f32)) {
-        for v in [&mut self.first, &mut self.second] {
-            v.clear();
-        }
-        for v in [&mut self.first_weight, &mut self.second_weight] {
-            v.clear();
-        }
+        self.first.clear();
+        self.second.clear();
+        self.first_weight.clear();
+        self.second_weight.clear();
         for x in 0..w {
             let (x0, x1, tx) = tap(x);
             // Image sides are far below 2³¹ pixels (an RGB row of that many would not fit).
