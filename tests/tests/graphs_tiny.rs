@@ -190,3 +190,35 @@ fn images_encoded_in_smaller_calls_give_the_same_tokens_bit_for_bit() {
     let err = one_batch.encode_batch(&[]).unwrap_err().to_string();
     assert!(err.contains("at least one image"), "{err}");
 }
+
+#[test]
+fn an_output_read_in_place_is_the_copied_output_and_an_unknown_one_is_named() {
+    let loaded = load_tiny();
+    let vision = loaded.graph("vision").unwrap();
+    let pixels = Tensor::f32(
+        [2, 3, 32, 32],
+        (0..2 * 3 * 32 * 32)
+            .map(|i| (i as f32 * 0.01).sin())
+            .collect(),
+    );
+    let copied = vision
+        .run(&[("pixel_values", &pixels)])
+        .unwrap()
+        .remove("tokens")
+        .unwrap();
+    let inputs = [("pixel_values", aeronav_core::tensor::Input::Tensor(&pixels))];
+    let in_place = vision
+        .run_then(&inputs, "tokens", |shape, data| {
+            Ok(Tensor::f32(shape.to_vec(), data.to_vec()))
+        })
+        .unwrap();
+    assert_eq!(in_place, copied);
+    let e = vision
+        .run_then(&inputs, "embeddings", |_, _| Ok(()))
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.contains("running role vision") && e.contains("output `embeddings` missing"),
+        "{e}"
+    );
+}

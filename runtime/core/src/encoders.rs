@@ -10,7 +10,7 @@ use crate::bundle::{LoadedBundle, LoadedGraph};
 use crate::error::{Error, Result};
 use crate::image::{preprocess_to, ImageView};
 use crate::manifest::ImagePreprocess;
-use crate::tensor::{Tensor, TensorData};
+use crate::tensor::{Input, Tensor, TensorData};
 
 /// Encodes images with a vision-role graph and, when given, the projector.
 pub struct VisionEncoder {
@@ -86,6 +86,19 @@ impl VisionEncoder {
     /// Tokens [n, tokens, dim] of n images, in calls of at most `images_per_call` images, then
     /// through the projector as one batch.
     pub fn encode_batch(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
+        if !images.is_empty() && images.len() <= self.images_per_call && self.trunk.is_none() {
+            if let Some(projector) = self.projector.clone() {
+                // One call: the tokens go from ONNX Runtime's output to the projector uncopied.
+                let pixels = self.preprocess_batch(images);
+                let result = self.vision.run_then(
+                    &[("pixel_values", Input::Tensor(&pixels))],
+                    "tokens",
+                    |shape, data| project(&projector, shape, data),
+                );
+                self.keep_pixels(pixels);
+                return result;
+            }
+        }
         let first = self.first_part(images, None)?;
         self.finish(first)
     }
@@ -142,20 +155,31 @@ impl VisionEncoder {
         })
     }
 
-    /// Tokens from the first graph's output: through the trunk when split, then the projector.
+    /// Tokens from the first graph's output: through the trunk when split, then the projector
+    /// (the trunk's tokens uncopied).
     fn finish(&mut self, first: Tensor) -> Result<Tensor> {
-        let tokens = match &self.trunk {
-            None => first,
-            Some(trunk) => take(trunk.run(&[("stem", &first)])?, "tokens")?,
-        };
-        match &self.projector {
-            None => Ok(tokens),
-            Some(p) => take(p.run(&[("features", &tokens)])?, "embeddings"),
+        match (&self.trunk, &self.projector) {
+            (None, None) => Ok(first),
+            (None, Some(p)) => take(p.run(&[("features", &first)])?, "embeddings"),
+            (Some(trunk), None) => take(trunk.run(&[("stem", &first)])?, "tokens"),
+            (Some(trunk), Some(p)) => trunk.run_then(
+                &[("stem", Input::Tensor(&first))],
+                "tokens",
+                |shape, data| project(p, shape, data),
+            ),
         }
     }
 
     /// The vision graph's (or the stem's) output `name` for n images, in one call.
     fn run_vision(&mut self, images: &[ImageView<'_>], name: &str) -> Result<Tensor> {
+        let pixels = self.preprocess_batch(images);
+        let result = self.vision.run(&[("pixel_values", &pixels)]);
+        self.keep_pixels(pixels);
+        take(result?, name)
+    }
+
+    /// The images' pixel values [n, 3, H, W], in the buffer of the last call.
+    fn preprocess_batch(&mut self, images: &[ImageView<'_>]) -> Tensor {
         let (w, h) = (
             self.preprocess.width as usize,
             self.preprocess.height as usize,
@@ -166,13 +190,27 @@ impl VisionEncoder {
         for (image, out) in images.iter().zip(batch.chunks_exact_mut(3 * w * h)) {
             preprocess_to(image, &self.preprocess, out);
         }
-        let pixels = Tensor::f32([images.len(), 3, h, w], batch);
-        let result = self.vision.run(&[("pixel_values", &pixels)]);
-        if let crate::tensor::TensorData::F32(v) = pixels.data {
+        Tensor::f32([images.len(), 3, h, w], batch)
+    }
+
+    /// Keeps the pixel buffer for the next call.
+    fn keep_pixels(&mut self, pixels: Tensor) {
+        if let TensorData::F32(v) = pixels.data {
             self.pixels = v;
         }
-        take(result?, name)
     }
+}
+
+/// The projector's embeddings of tokens that another graph wrote (borrowed, not copied).
+fn project(projector: &LoadedGraph, shape: &[usize], tokens: &[f32]) -> Result<Tensor> {
+    let features = Input::F32 {
+        shape,
+        data: tokens,
+    };
+    take(
+        projector.run_inputs(&[("features", features)])?,
+        "embeddings",
+    )
 }
 
 /// `first` [n, …] with capacity for `total` images.

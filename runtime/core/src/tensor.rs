@@ -235,6 +235,57 @@ impl LoadedGraph {
 
     /// [`LoadedGraph::run`] with inputs that may borrow their data.
     pub fn run_inputs(&self, inputs: &[(&str, Input<'_>)]) -> Result<BTreeMap<String, Tensor>> {
+        self.run_session(inputs, |outputs, ctx| {
+            let mut out = BTreeMap::new();
+            for spec in &self.spec.outputs {
+                let value = outputs.get(&spec.name).ok_or_else(|| Error::Ort {
+                    context: ctx(),
+                    message: format!("output `{}` missing from the results", spec.name),
+                })?;
+                let t = Tensor::from_ort(value).map_err(|m| Error::Ort {
+                    context: ctx(),
+                    message: format!("output `{}`: {m}", spec.name),
+                })?;
+                out.insert(spec.name.clone(), t);
+            }
+            Ok(out)
+        })
+    }
+
+    /// [`LoadedGraph::run_inputs`], then `then` on the f32 output `name` where ONNX Runtime wrote
+    /// it (its shape and data), without copying it out: for an output that is only the next
+    /// graph's input. The session stays locked until `then` returns.
+    pub fn run_then<R>(
+        &self,
+        inputs: &[(&str, Input<'_>)],
+        name: &str,
+        then: impl FnOnce(&[usize], &[f32]) -> Result<R>,
+    ) -> Result<R> {
+        self.run_session(inputs, |outputs, ctx| {
+            let missing = || Error::Ort {
+                context: ctx(),
+                message: format!("output `{name}` missing from the results"),
+            };
+            if !self.spec.outputs.iter().any(|o| o.name == name) {
+                return Err(missing());
+            }
+            let value = outputs.get(name).ok_or_else(missing)?;
+            let (shape, data) = value.try_extract_tensor::<f32>().map_err(|e| Error::Ort {
+                context: ctx(),
+                message: format!("output `{name}`: expected f32: {e}"),
+            })?;
+            let shape: Vec<usize> = shape.iter().map(|&d| d as usize).collect();
+            then(&shape, data)
+        })
+    }
+
+    /// Checks `inputs` against the graph's contract, runs the session on them and hands its
+    /// outputs to `use_outputs` (with the error context) while the session is locked.
+    fn run_session<R>(
+        &self,
+        inputs: &[(&str, Input<'_>)],
+        use_outputs: impl FnOnce(&ort::session::SessionOutputs<'_>, &dyn Fn() -> String) -> Result<R>,
+    ) -> Result<R> {
         let mut symbols = BTreeMap::new();
         for spec in &self.spec.inputs {
             let Some((_, t)) = inputs.iter().find(|(n, _)| *n == spec.name) else {
@@ -275,18 +326,6 @@ impl LoadedGraph {
         }
         let mut session = self.session.lock().unwrap_or_else(|p| p.into_inner());
         let outputs = session.run(values).map_err(|e| Error::ort(ctx(), e))?;
-        let mut out = BTreeMap::new();
-        for spec in &self.spec.outputs {
-            let value = outputs.get(&spec.name).ok_or_else(|| Error::Ort {
-                context: ctx(),
-                message: format!("output `{}` missing from the results", spec.name),
-            })?;
-            let t = Tensor::from_ort(value).map_err(|m| Error::Ort {
-                context: ctx(),
-                message: format!("output `{}`: {m}", spec.name),
-            })?;
-            out.insert(spec.name.clone(), t);
-        }
-        Ok(out)
+        use_outputs(&outputs, &ctx)
     }
 }
