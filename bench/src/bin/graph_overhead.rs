@@ -1,7 +1,10 @@
 //! What `LoadedGraph::run` costs beyond ONNX Runtime's own `Session::run`: the same session run
 //! through `LoadedGraph::run` (contract checks, inputs cloned into owned ORT tensors, outputs copied
 //! into owned `Tensor`s) and directly with borrowed input views and borrowed outputs. Alternating
-//! A/B runs, medians after warm-up.
+//! A/B runs, medians after warm-up. A second table runs the vision graph and the projector on a
+//! batch of two images (CityNav's vision stage without its preprocessing), with the tokens copied
+//! out between the two (`LoadedGraph::run` twice) and read where ONNX Runtime wrote them
+//! (`LoadedGraph::run_then`, as `VisionEncoder` does).
 //!
 //! `cargo run --release -p aeronav-bench --bin graph_overhead -- [--bundle models/default] [--reps 30]`
 
@@ -110,5 +113,61 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let (a, b, c) = ab(g, input, &shape, reps);
         println!("| {name} | {shape:?} | {a:.3} | {b:.3} | {c:.3} |");
     }
+    println!();
+    println!("| round | vision then projector, [2, 3, 224, 224], tokens copied (ms) | tokens read in place (ms) |");
+    println!("|---:|---:|---:|");
+    for round in 1..=3 {
+        let (copied, in_place) = chained(&vision, &projector, reps)?;
+        println!("| {round} | {copied:.3} | {in_place:.3} |");
+    }
     Ok(())
+}
+
+/// Medians of `reps` alternating runs of the vision graph and the projector on two images: the
+/// tokens copied into a `Tensor` between them, and borrowed from the vision graph's output.
+fn chained(
+    vision: &LoadedGraph,
+    projector: &LoadedGraph,
+    reps: usize,
+) -> Result<(f64, f64), Box<dyn std::error::Error>> {
+    use aeronav_core::tensor::Input;
+    let n = 2 * 3 * 224 * 224;
+    let pixels = Tensor::f32(
+        [2, 3, 224, 224],
+        (0..n).map(|i| (i as f32 * 1e-3).sin()).collect(),
+    );
+    let copied = || -> aeronav_core::Result<Tensor> {
+        let mut tokens = vision.run(&[("pixel_values", &pixels)])?;
+        let tokens = tokens.remove("tokens").expect("the vision graph's tokens");
+        Ok(projector
+            .run(&[("features", &tokens)])?
+            .remove("embeddings")
+            .expect("embeddings"))
+    };
+    let in_place = || -> aeronav_core::Result<Tensor> {
+        vision.run_then(
+            &[("pixel_values", Input::Tensor(&pixels))],
+            "tokens",
+            |shape, data| {
+                let features = Input::F32 { shape, data };
+                Ok(projector
+                    .run_inputs(&[("features", features)])?
+                    .remove("embeddings")
+                    .expect("embeddings"))
+            },
+        )
+    };
+    if copied()? != in_place()? {
+        return Err("the two ways gave different embeddings".into());
+    }
+    let (mut a, mut b) = (Vec::with_capacity(reps), Vec::with_capacity(reps));
+    for _ in 0..reps {
+        let t = Instant::now();
+        std::hint::black_box(copied()?);
+        a.push(t.elapsed().as_secs_f64() * 1e3);
+        let t = Instant::now();
+        std::hint::black_box(in_place()?);
+        b.push(t.elapsed().as_secs_f64() * 1e3);
+    }
+    Ok((median(a), median(b)))
 }
