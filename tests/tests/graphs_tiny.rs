@@ -164,6 +164,13 @@ fn text_encoder_embeddings_are_unit_length_and_distinguish_sentences() {
         128,
         "truncated to the tokenizer's max_length"
     );
+    // Counting and encoding share one tokenizer, truncated only while it encodes.
+    assert_eq!(
+        enc.count_tokens(&long).unwrap(),
+        502,
+        "counted after encoding"
+    );
+    assert_eq!(enc.encode("fly").unwrap().tokens, 3);
 }
 
 #[test]

@@ -598,6 +598,28 @@ impl Bundle {
             .collect();
         let (this, list, slots) = (&self, &choices, &slots);
         let (runtime, graphs, verified, opened, parsed) = std::thread::scope(|scope| {
+            // The tokenizers parse on a thread of their own from the start: after the hashing, on
+            // the hasher's thread, they were the last work before the first decision.
+            let parser = scope.spawn(move || {
+                let mut parsed = BTreeMap::new();
+                for (key, role) in TOKENIZER_ROLES {
+                    let Some(spec) = this.manifest.tokenizers.get(key) else {
+                        continue;
+                    };
+                    if !list.iter().any(|c| c.role == role) {
+                        continue;
+                    }
+                    // A file that does not parse is left to the encoder, which reports it.
+                    if let Ok(t) = this
+                        .file_path(&spec.file)
+                        .map_err(drop)
+                        .and_then(|p| Tokenizer::from_file(p).map_err(drop))
+                    {
+                        parsed.insert(key.to_string(), t);
+                    }
+                }
+                parsed
+            });
             // Per graph, in order: what may be opened (the problems are in the join).
             let (tx, rx) = std::sync::mpsc::channel::<Verified>();
             let hasher = scope.spawn(move || {
@@ -631,26 +653,7 @@ impl Bundle {
                     all.append(&mut p);
                 }
                 this.check_support_files(&mut all);
-                let mut parsed = BTreeMap::new();
-                if all.is_empty() {
-                    for (key, role) in TOKENIZER_ROLES {
-                        let Some(spec) = this.manifest.tokenizers.get(key) else {
-                            continue;
-                        };
-                        if !list.iter().any(|c| c.role == role) {
-                            continue;
-                        }
-                        // A file that does not parse is left to the encoder, which reports it.
-                        if let Ok(t) = this
-                            .file_path(&spec.file)
-                            .map_err(drop)
-                            .and_then(|p| Tokenizer::from_file(p).map_err(drop))
-                        {
-                            parsed.insert(key.to_string(), t);
-                        }
-                    }
-                }
-                (all, parsed)
+                all
             });
             let runtime = ort_env::runtime(options.ort_library.as_deref());
             let mut graphs = BTreeMap::new();
@@ -690,14 +693,21 @@ impl Bundle {
                     Err(mut p) => opened.append(&mut p),
                 }
             }
-            let (verified, parsed) = hasher.join().unwrap_or_else(|_| {
+            let verified = hasher.join().unwrap_or_else(|_| {
                 let problem = this.problem(
                     None,
                     None,
                     "verifying the files: the hashing thread panicked",
                 );
-                (vec![problem], BTreeMap::new())
+                vec![problem]
             });
+            // Joined whatever happened (a thread left to the scope's end would carry a panic out
+            // of it); what it parsed is kept only when every file matched its sha256.
+            let parsed = parser.join().unwrap_or_default();
+            let parsed = match verified.is_empty() {
+                true => parsed,
+                false => BTreeMap::new(),
+            };
             (runtime, graphs, verified, opened, parsed)
         });
         if !verified.is_empty() {

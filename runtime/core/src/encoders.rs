@@ -2,7 +2,7 @@
 //! contextual states with their mask or one sentence embedding.
 
 use std::path::PathBuf;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
@@ -282,9 +282,11 @@ pub struct TextStates {
 /// The text encoder with its tokenizer (truncated to the tokenizer's `max_length`).
 pub struct TextEncoder {
     graph: Arc<LoadedGraph>,
-    tokenizer: Tokenizer,
-    /// The same tokenizer without truncation, for counting (cloning a tokenizer per count is slow).
-    counter: Tokenizer,
+    /// One tokenizer for encoding (truncated to `truncation`) and counting (not truncated), its
+    /// truncation set under the lock for each call: a second copy for counting took 10 – 15 ms of
+    /// every start to clone, on the path to the first decision.
+    tokenizer: Mutex<Tokenizer>,
+    truncation: TruncationParams,
     path: PathBuf,
     max_length: usize,
 }
@@ -311,23 +313,22 @@ impl TextEncoder {
             Some(t) => t,
             None => Tokenizer::from_file(&path).map_err(tok_err)?,
         };
-        let mut counter = tokenizer.clone();
-        counter.with_truncation(None).map_err(tok_err)?;
-        counter.with_padding(None);
-        let max_length = spec.max_length.unwrap_or(128);
-        tokenizer
-            .with_truncation(Some(TruncationParams {
-                max_length,
-                strategy: TruncationStrategy::LongestFirst,
-                direction: TruncationDirection::Right,
-                stride: 0,
-            }))
-            .map_err(tok_err)?;
         tokenizer.with_padding(None);
+        let max_length = spec.max_length.unwrap_or(128);
+        let truncation = TruncationParams {
+            max_length,
+            strategy: TruncationStrategy::LongestFirst,
+            direction: TruncationDirection::Right,
+            stride: 0,
+        };
+        // Checked here, so that setting it for a call cannot fail.
+        tokenizer
+            .with_truncation(Some(truncation.clone()))
+            .map_err(tok_err)?;
         Ok(TextEncoder {
             graph,
-            tokenizer,
-            counter,
+            tokenizer: Mutex::new(tokenizer),
+            truncation,
             path,
             max_length,
         })
@@ -340,10 +341,23 @@ impl TextEncoder {
     /// Token count of `text` before truncation (with special tokens), for dialogue budgeting.
     pub fn count_tokens(&self, text: &str) -> Result<usize> {
         Ok(self
-            .counter
-            .encode(text, true)
+            .tokenize(text, None)
             .map_err(|e| self.tok_err(e))?
             .len())
+    }
+
+    /// `text`'s encoding with special tokens, truncated by `truncation` when given.
+    fn tokenize(
+        &self,
+        text: &str,
+        truncation: Option<&TruncationParams>,
+    ) -> tokenizers::Result<tokenizers::Encoding> {
+        let mut tokenizer = self
+            .tokenizer
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
+        tokenizer.with_truncation(truncation.cloned())?;
+        tokenizer.encode(text, true)
     }
 
     fn tok_err(&self, e: tokenizers::Error) -> Error {
@@ -355,8 +369,7 @@ impl TextEncoder {
 
     pub fn encode(&self, text: &str) -> Result<TextStates> {
         let enc = self
-            .tokenizer
-            .encode(text, true)
+            .tokenize(text, Some(&self.truncation))
             .map_err(|e| self.tok_err(e))?;
         let n = enc.len();
         let ids: Vec<i64> = enc.get_ids().iter().map(|&i| i as i64).collect();
