@@ -598,8 +598,8 @@ impl Bundle {
             .collect();
         let (this, list, slots) = (&self, &choices, &slots);
         let (runtime, graphs, verified, opened, parsed) = std::thread::scope(|scope| {
-            // The tokenizers parse on a thread of their own from the start: after the hashing, on
-            // the hasher's thread, they were the last work before the first decision.
+            // The tokenizers parse on a thread of their own from the start, instead of waiting on
+            // the hasher's thread for every graph's hashing to end.
             let parser = scope.spawn(move || {
                 let mut parsed = BTreeMap::new();
                 for (key, role) in TOKENIZER_ROLES {

@@ -283,8 +283,8 @@ pub struct TextStates {
 pub struct TextEncoder {
     graph: Arc<LoadedGraph>,
     /// One tokenizer for encoding (truncated to `truncation`) and counting (not truncated), its
-    /// truncation set under the lock for each call: a second copy for counting took 10 – 15 ms of
-    /// every start to clone, on the path to the first decision.
+    /// truncation set under the lock for each call: a second copy for counting was a clone of the
+    /// whole vocabulary at every start, on the path to the first decision.
     tokenizer: Mutex<Tokenizer>,
     truncation: TruncationParams,
     path: PathBuf,
