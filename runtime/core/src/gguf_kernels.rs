@@ -1703,4 +1703,54 @@ mod tests {
             }
         }
     }
+
+    /// One token's products of the default decoder's four layer shapes on one thread, with the
+    /// weights in the caches (the same call repeated) and out of them (64 MiB written before each
+    /// call, as the rest of a token does between two reads of a layer), medians of 50 calls, printed:
+    /// `cargo test --release -p aeronav-core --lib gguf_kernels::tests::warm_and_cold_products -- --ignored --nocapture`.
+    #[test]
+    #[ignore]
+    fn warm_and_cold_products() {
+        let mut evict = vec![0u8; 64 << 20];
+        let kernel = Kernel::detect();
+        for (k, n) in [(576, 576), (576, 960), (576, 3072), (1536, 576)] {
+            let (codes, sm, x) = layer(Format::Q4_1, 1, k, n);
+            let w = Weights {
+                format: Format::Q4_1,
+                codes: &codes,
+                scale_min: &sm,
+                blocks: k / BLOCK,
+            };
+            let (mut y, mut tile) = (vec![0.0; n], Vec::new());
+            let mut call = || {
+                let t = std::time::Instant::now();
+                let input = Input::prepare(&x, 1, Activations::Q8_1, kernel);
+                kernel.columns(&w, &input.rows(&x, 1), 0..n, &mut y, &mut tile);
+                t.elapsed().as_secs_f64() * 1e6
+            };
+            let median = |mut v: Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            let warm = median((0..50).map(|_| call()).collect());
+            let cold = median(
+                (0..50u8)
+                    .map(|i| {
+                        evict
+                            .iter_mut()
+                            .step_by(64)
+                            .for_each(|b| *b = b.wrapping_add(i));
+                        call()
+                    })
+                    .collect(),
+            );
+            let bytes = codes.len() + 4 * sm.len();
+            println!(
+                "K {k}, N {n} ({} KiB of weights), {kernel:?}, q8_1 activations: in the caches {warm:.1} us, \
+                 out of them {cold:.1} us ({:.1} GB/s)",
+                bytes >> 10,
+                bytes as f64 / cold / 1e3
+            );
+        }
+    }
 }
