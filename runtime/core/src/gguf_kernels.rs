@@ -1706,7 +1706,8 @@ mod tests {
 
     /// One token's products of the default decoder's four layer shapes on one thread, with the
     /// weights in the caches (the same call repeated) and out of them (64 MiB written before each
-    /// call, as the rest of a token does between two reads of a layer), medians of 50 calls, printed:
+    /// call, as the rest of a token does between two reads of a layer), medians of 50 calls, printed
+    /// (the products are held to be the same both ways):
     /// `cargo test --release -p aeronav-core --lib gguf_kernels::tests::warm_and_cold_products -- --ignored --nocapture`.
     #[test]
     #[ignore]
@@ -1721,18 +1722,18 @@ mod tests {
                 scale_min: &sm,
                 blocks: k / BLOCK,
             };
-            let (mut y, mut tile) = (vec![0.0; n], Vec::new());
-            let mut call = || {
+            let (mut warm_y, mut cold_y, mut tile) = (vec![0.0; n], vec![0.0; n], Vec::new());
+            let mut call = |y: &mut [f32]| {
                 let t = std::time::Instant::now();
                 let input = Input::prepare(&x, 1, Activations::Q8_1, kernel);
-                kernel.columns(&w, &input.rows(&x, 1), 0..n, &mut y, &mut tile);
+                kernel.columns(&w, &input.rows(&x, 1), 0..n, y, &mut tile);
                 t.elapsed().as_secs_f64() * 1e6
             };
             let median = |mut v: Vec<f64>| {
                 v.sort_by(f64::total_cmp);
                 v[v.len() / 2]
             };
-            let warm = median((0..50).map(|_| call()).collect());
+            let warm = median((0..50).map(|_| call(&mut warm_y)).collect());
             let cold = median(
                 (0..50u8)
                     .map(|i| {
@@ -1740,9 +1741,13 @@ mod tests {
                             .iter_mut()
                             .step_by(64)
                             .for_each(|b| *b = b.wrapping_add(i));
-                        call()
+                        call(&mut cold_y)
                     })
                     .collect(),
+            );
+            assert_eq!(
+                warm_y, cold_y,
+                "K {k}, N {n}: the same products out of the caches"
             );
             let bytes = codes.len() + 4 * sm.len();
             println!(
