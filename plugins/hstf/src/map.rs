@@ -91,7 +91,8 @@ pub struct GlobalMap {
     rgb: Vec<u8>,
     explored: Vec<u8>,
     bbox: Option<PixelRect>,
-    /// Canvas pixels written since [`GlobalMap::take_changed`] last asked.
+    /// Canvas pixels whose colour or explored state changed since [`GlobalMap::take_changed`]
+    /// last asked.
     changed: Option<PixelRect>,
     explored_count: u64,
 }
@@ -130,9 +131,11 @@ impl GlobalMap {
         self.origin = self.cfg.origin;
     }
 
-    /// The bounding rectangle of the canvas pixels that pastes wrote since the last call (in
-    /// canvas coordinates, inside [`GlobalMap::region`]); `None` when none were. A reset clears
-    /// the whole map without counting as a change: after one, nothing rendered earlier is valid.
+    /// The bounding rectangle of the canvas pixels whose colour or explored state pastes changed
+    /// since the last call (in canvas coordinates, inside [`GlobalMap::region`]); `None` when
+    /// none did, as when a view is pasted again where it was with the same pixels (a drone
+    /// holding its position). A reset clears the whole map without counting as a change: after
+    /// one, nothing rendered earlier is valid.
     pub fn take_changed(&mut self) -> Option<PixelRect> {
         self.changed.take()
     }
@@ -352,19 +355,26 @@ impl GlobalMap {
                     Filter::Bilinear => view.bilinear(uc, vr),
                 };
                 let idx = row as usize * n + col as usize;
-                self.rgb[3 * idx..3 * idx + 3].copy_from_slice(&rgb);
-                if self.explored[idx] == 0 {
+                stats.painted += 1;
+                let pixel = &mut self.rgb[3 * idx..3 * idx + 3];
+                let unexplored = self.explored[idx] == 0;
+                if !unexplored && *pixel == rgb {
+                    // The same colour again: nothing that reads this pixel has to change.
+                    continue;
+                }
+                pixel.copy_from_slice(&rgb);
+                if unexplored {
                     self.explored[idx] = 1;
                     stats.newly_explored += 1;
                 }
-                stats.painted += 1;
                 r_min = r_min.min(row);
                 r_max = r_max.max(row);
                 c_min = c_min.min(col);
                 c_max = c_max.max(col);
             }
         }
-        if stats.painted > 0 {
+        // Every newly explored pixel changed, so the rectangle of changes also extends R_t.
+        if r_min <= r_max {
             let rect = PixelRect {
                 row0: r_min as usize,
                 col0: c_min as usize,
@@ -516,6 +526,67 @@ mod tests {
         assert_eq!(mask.iter().filter(|&&b| b == 1).count(), 29);
         assert_eq!(mask[4 * 7], 0, "R_t (4, 0) = canvas (10, 6) is unexplored");
         assert_eq!(canvas_pixel(&m, 10, 6), ([0, 0, 0], 0));
+    }
+
+    /// A view pasted again with the same pixels and pose changes nothing, though it paints; other
+    /// pixels from the same pose change what they cover, and only where they differ.
+    #[test]
+    fn only_pixels_that_change_count_as_changed() {
+        let mut m = map(16, Filter::Nearest);
+        let pose = ViewPose {
+            x: 0.0,
+            y: 0.0,
+            side_m: 4.0,
+            heading_deg: 0.0,
+        };
+        let v1 = coded_view(1);
+        m.paste(&RgbImage::new(4, 4, &v1), pose).unwrap();
+        let whole = PixelRect {
+            row0: 6,
+            col0: 6,
+            rows: 4,
+            cols: 4,
+        };
+        assert_eq!(m.take_changed(), Some(whole));
+        assert_eq!(m.take_changed(), None, "taken");
+        let again = m.paste(&RgbImage::new(4, 4, &v1), pose).unwrap();
+        assert_eq!((again.painted, again.newly_explored), (16, 0));
+        assert_eq!(m.take_changed(), None, "the same pixels again");
+        assert_eq!(m.region(), Some(whole));
+        // View pixel (1, 2) alone differs: canvas (7, 8).
+        let mut v2 = v1.clone();
+        v2[3 * (4 + 2) + 2] = 9;
+        m.paste(&RgbImage::new(4, 4, &v2), pose).unwrap();
+        assert_eq!(
+            m.take_changed(),
+            Some(PixelRect {
+                row0: 7,
+                col0: 8,
+                rows: 1,
+                cols: 1
+            })
+        );
+        assert_eq!(canvas_pixel(&m, 7, 8), ([1, 2, 9], 1));
+        // A black view on unexplored canvas leaves the colours as they were (zero) but explores.
+        let black = vec![0u8; 4 * 4 * 3];
+        let s = m
+            .paste(&RgbImage::new(4, 4, &black), ViewPose { x: 3.0, ..pose })
+            .unwrap();
+        assert_eq!(
+            s.newly_explored, 12,
+            "cols 9..=12, less col 9, explored already"
+        );
+        assert_eq!(
+            m.take_changed(),
+            Some(PixelRect {
+                row0: 6,
+                col0: 9,
+                rows: 4,
+                cols: 4
+            }),
+            "col 9 changes colour, cols 10 - 12 are newly explored"
+        );
+        assert_eq!(m.region().unwrap().cols, 7);
     }
 
     #[test]

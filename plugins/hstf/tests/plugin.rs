@@ -315,6 +315,11 @@ fn partial_rendering_equals_full_rendering() {
     for (k, &pose) in poses.iter().enumerate() {
         run(&mut partial, &mut full, &mut out, k, pose);
     }
+    // The drone holds its position: the last view again (which changes no canvas pixel, so
+    // nothing is rendered), then other pixels from the same pose.
+    let last = poses.len() - 1;
+    run(&mut partial, &mut full, &mut out, last, poses[last]);
+    run(&mut partial, &mut full, &mut out, 40, poses[last]);
     let before_error = partial.partial_renders();
     assert!(before_error >= 5, "{before_error} partial renders");
     // A failed step leaves the buffers as they were; the next renders in full again.
