@@ -210,11 +210,16 @@ impl GlobalMap {
     /// the footprint's area in canvas pixels, whatever the length of the history.
     pub fn paste(&mut self, view: &RgbImage<'_>, pose: ViewPose) -> Result<PasteStats, PasteError> {
         #[cfg(target_arch = "x86_64")]
+        if paste_simd::available() {
+            // SAFETY: AVX-512 F and DQ and AVX2 are present.
+            return unsafe { self.paste_avx512(view, pose) };
+        }
+        #[cfg(target_arch = "x86_64")]
         if crate::raster::simd::avx2() {
             // SAFETY: AVX2 is present.
             return unsafe { self.paste_avx2(view, pose) };
         }
-        self.paste_any(view, pose)
+        self.paste_any::<false>(view, pose)
     }
 
     /// The same code compiled for AVX2: `floor` becomes one instruction instead of a libm call
@@ -226,11 +231,28 @@ impl GlobalMap {
         view: &RgbImage<'_>,
         pose: ViewPose,
     ) -> Result<PasteStats, PasteError> {
-        self.paste_any(view, pose)
+        self.paste_any::<false>(view, pose)
     }
 
+    /// With bilinear sampling, eight canvas pixels of a row at a time ([`paste_simd`]).
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,avx512dq,avx2")]
+    unsafe fn paste_avx512(
+        &mut self,
+        view: &RgbImage<'_>,
+        pose: ViewPose,
+    ) -> Result<PasteStats, PasteError> {
+        self.paste_any::<true>(view, pose)
+    }
+
+    /// `EIGHT`: sample runs of eight canvas pixels with [`paste_simd::bilinear8`] (only ever
+    /// true inside `paste_avx512`, whose target features it needs).
     #[inline(always)]
-    fn paste_any(&mut self, view: &RgbImage<'_>, pose: ViewPose) -> Result<PasteStats, PasteError> {
+    fn paste_any<const EIGHT: bool>(
+        &mut self,
+        view: &RgbImage<'_>,
+        pose: ViewPose,
+    ) -> Result<PasteStats, PasteError> {
         let (w, h) = (view.width, view.height);
         if w == 0 || h == 0 || view.data.len() != w * h * 3 {
             return Err(PasteError::View(format!(
@@ -301,8 +323,14 @@ impl GlobalMap {
             }
         }
 
-        let mut stats = PasteStats::default();
-        let (mut r_min, mut r_max, mut c_min, mut c_max) = (i64::MAX, i64::MIN, i64::MAX, i64::MIN);
+        let mut painter = Painter {
+            rgb: &mut self.rgb,
+            explored: &mut self.explored,
+            n,
+            stats: PasteStats::default(),
+            rows: (i64::MAX, i64::MIN),
+            cols: (i64::MAX, i64::MIN),
+        };
         let (wf, hf) = (w as f64, h as f64);
         // The products of the column offsets with cos / sin, once per column (the same values the
         // per-pixel expression below would compute).
@@ -324,6 +352,7 @@ impl GlobalMap {
             let (a, b) = (-f0 / slope, (hi - f0) / slope);
             (a.min(b), a.max(b))
         };
+        let eight = EIGHT && self.cfg.filter == Filter::Bilinear;
         for row in row_lo..=row_hi {
             let dy = y_max - (row as f64 + 0.5) * mpp - pose.y;
             let (dy_sin, dy_cos) = (dy * sin_h, dy * cos_h);
@@ -338,8 +367,37 @@ impl GlobalMap {
             }
             let last = (col_hi - col_lo) as f64;
             let (first_i, last_i) = (lo.max(0.0).floor() as i64, hi.min(last).ceil() as i64);
-            for i in first_i..=last_i {
+            let mut i = first_i;
+            while i <= last_i {
                 let (col, iu) = (col_lo + i, i as usize);
+                #[cfg(target_arch = "x86_64")]
+                if eight && inside_rows && i + 8 <= last_i + 1 && col >= 0 && col + 8 <= n as i64 {
+                    // SAFETY: `EIGHT` is only true inside `paste_avx512`, whose features these
+                    // are; columns iu .. iu + 8 are within dx_cos and dx_sin (i + 7 <= last_i).
+                    let eight = unsafe {
+                        paste_simd::bilinear8(
+                            view,
+                            dx_cos[iu..iu + 8].try_into().expect("8 columns"),
+                            dx_sin[iu..iu + 8].try_into().expect("8 columns"),
+                            [dy_sin, dy_cos],
+                            k,
+                        )
+                    };
+                    if let Some((inside, rgb)) = eight {
+                        for (j, p) in rgb.iter().enumerate() {
+                            if inside & (1 << j) != 0 {
+                                painter.put(
+                                    row,
+                                    col + j as i64,
+                                    [*p as u8, (p >> 8) as u8, (p >> 16) as u8],
+                                );
+                            }
+                        }
+                        i += 8;
+                        continue;
+                    }
+                }
+                i += 1;
                 // Position of the canvas pixel centre in view pixel coordinates.
                 let uc = k * (dx_cos[iu] - dy_sin) + wf / 2.0;
                 let vr = hf / 2.0 - k * (dx_sin[iu] + dy_cos);
@@ -347,32 +405,22 @@ impl GlobalMap {
                     continue;
                 }
                 if !(inside_rows && col >= 0 && (col as usize) < n) {
-                    stats.clipped += 1;
+                    painter.stats.clipped += 1;
                     continue;
                 }
                 let rgb = match self.cfg.filter {
                     Filter::Nearest => view.nearest(uc, vr),
                     Filter::Bilinear => view.bilinear(uc, vr),
                 };
-                let idx = row as usize * n + col as usize;
-                stats.painted += 1;
-                let pixel = &mut self.rgb[3 * idx..3 * idx + 3];
-                let unexplored = self.explored[idx] == 0;
-                if !unexplored && *pixel == rgb {
-                    // The same colour again: nothing that reads this pixel has to change.
-                    continue;
-                }
-                pixel.copy_from_slice(&rgb);
-                if unexplored {
-                    self.explored[idx] = 1;
-                    stats.newly_explored += 1;
-                }
-                r_min = r_min.min(row);
-                r_max = r_max.max(row);
-                c_min = c_min.min(col);
-                c_max = c_max.max(col);
+                painter.put(row, col, rgb);
             }
         }
+        let Painter {
+            stats,
+            rows: (r_min, r_max),
+            cols: (c_min, c_max),
+            ..
+        } = painter;
         // Every newly explored pixel changed, so the rectangle of changes also extends R_t.
         if r_min <= r_max {
             let rect = PixelRect {
@@ -392,6 +440,171 @@ impl GlobalMap {
         }
         self.explored_count += stats.newly_explored;
         Ok(stats)
+    }
+}
+
+/// Writes sampled colours into the canvas, counting what it paints and bounding what changes.
+struct Painter<'a> {
+    rgb: &'a mut [u8],
+    explored: &'a mut [u8],
+    n: usize,
+    stats: PasteStats,
+    /// (min, max) of the changed pixels' rows and columns; min > max while none changed.
+    rows: (i64, i64),
+    cols: (i64, i64),
+}
+
+impl Painter<'_> {
+    /// Canvas pixel (`row`, `col`), inside the canvas, takes `rgb`.
+    #[inline(always)]
+    fn put(&mut self, row: i64, col: i64, rgb: [u8; 3]) {
+        let idx = row as usize * self.n + col as usize;
+        self.stats.painted += 1;
+        let pixel = &mut self.rgb[3 * idx..3 * idx + 3];
+        let unexplored = self.explored[idx] == 0;
+        if !unexplored && *pixel == rgb {
+            // The same colour again: nothing that reads this pixel has to change.
+            return;
+        }
+        pixel.copy_from_slice(&rgb);
+        if unexplored {
+            self.explored[idx] = 1;
+            self.stats.newly_explored += 1;
+        }
+        self.rows = (self.rows.0.min(row), self.rows.1.max(row));
+        self.cols = (self.cols.0.min(col), self.cols.1.max(col));
+    }
+}
+
+/// The paste's bilinear samples eight canvas pixels at a time in AVX-512: the same
+/// floating-point operations as the per-pixel code, lane by lane (a multiply, then an add; no
+/// fused multiply-add), the same taps and the same integer mix, so every byte is the one
+/// `RgbImage::bilinear` gives (`tests::eight_at_a_time_paints_what_one_at_a_time_does`). Per pixel
+/// the compiled scalar path spent most of a paste on index arithmetic, clamps and bounds checks.
+#[cfg(target_arch = "x86_64")]
+mod paste_simd {
+    use crate::raster::{RgbImage, WEIGHT_BITS, WEIGHT_ONE};
+    use std::arch::x86_64::*;
+
+    /// Whether this CPU runs [`bilinear8`].
+    pub(super) fn available() -> bool {
+        std::is_x86_feature_detected!("avx512f")
+            && std::is_x86_feature_detected!("avx512dq")
+            && std::is_x86_feature_detected!("avx2")
+    }
+
+    /// One axis's taps of eight sample coordinates over `n` pixels: first and second pixel and
+    /// the second's weight, as `Tap::new(coord, n, Filter::Bilinear)` computes them.
+    #[target_feature(enable = "avx512f,avx512dq,avx2")]
+    #[inline]
+    unsafe fn taps(coord: __m512d, n: usize) -> (__m512i, __m512i, __m256i) {
+        let zero = _mm512_setzero_pd();
+        let last = _mm512_set1_epi64(n as i64 - 1);
+        let x = _mm512_sub_pd(coord, _mm512_set1_pd(0.5));
+        let x0 = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(x);
+        // `(p.max(0.0) as usize).min(n - 1)`: p is finite in every lane that is used.
+        let clamp =
+            |p: __m512d| _mm512_min_epi64(_mm512_cvttpd_epi64(_mm512_max_pd(p, zero)), last);
+        let i0 = clamp(x0);
+        let i1 = clamp(_mm512_add_pd(x0, _mm512_set1_pd(1.0)));
+        let w = _mm512_add_pd(
+            _mm512_mul_pd(_mm512_sub_pd(x, x0), _mm512_set1_pd(WEIGHT_ONE as f64)),
+            _mm512_set1_pd(0.5),
+        );
+        let w = _mm512_roundscale_pd::<{ _MM_FROUND_TO_NEG_INF | _MM_FROUND_NO_EXC }>(w);
+        (i0, i1, _mm512_cvtepi64_epi32(_mm512_cvttpd_epi64(w)))
+    }
+
+    /// The view's bilinear samples at eight canvas pixels of one row: `dx_cos`, `dx_sin` their
+    /// columns' products, `[dy_sin, dy_cos]` the row's, `k` view pixels per metre. Returns which
+    /// lanes fall inside the view and each lane's colour as `R | G << 8 | B << 16`; `None` when a
+    /// sample would read the view's last pixel, whose four-byte load would pass the end of the
+    /// data (those pixels go one at a time).
+    ///
+    /// # Safety
+    /// AVX-512 F and DQ and AVX2 must be present.
+    #[target_feature(enable = "avx512f,avx512dq,avx2")]
+    #[inline]
+    pub(super) unsafe fn bilinear8(
+        view: &RgbImage<'_>,
+        dx_cos: &[f64; 8],
+        dx_sin: &[f64; 8],
+        [dy_sin, dy_cos]: [f64; 2],
+        k: f64,
+    ) -> Option<(u8, [u32; 8])> {
+        let (wf, hf) = (view.width as f64, view.height as f64);
+        let kv = _mm512_set1_pd(k);
+        // uc = k·(dx_cos − dy_sin) + w/2, vr = h/2 − k·(dx_sin + dy_cos), as in `paste_any`.
+        let uc = _mm512_add_pd(
+            _mm512_mul_pd(
+                kv,
+                _mm512_sub_pd(_mm512_loadu_pd(dx_cos.as_ptr()), _mm512_set1_pd(dy_sin)),
+            ),
+            _mm512_set1_pd(wf / 2.0),
+        );
+        let vr = _mm512_sub_pd(
+            _mm512_set1_pd(hf / 2.0),
+            _mm512_mul_pd(
+                kv,
+                _mm512_add_pd(_mm512_loadu_pd(dx_sin.as_ptr()), _mm512_set1_pd(dy_cos)),
+            ),
+        );
+        let zero = _mm512_setzero_pd();
+        // Ordered comparisons: a NaN lane is outside, as `!(uc >= 0.0 && …)` makes it.
+        let inside = _mm512_cmp_pd_mask::<_CMP_GE_OQ>(uc, zero)
+            & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(uc, _mm512_set1_pd(wf))
+            & _mm512_cmp_pd_mask::<_CMP_GE_OQ>(vr, zero)
+            & _mm512_cmp_pd_mask::<_CMP_LT_OQ>(vr, _mm512_set1_pd(hf));
+        if inside == 0 {
+            return Some((0, [0; 8]));
+        }
+        let (x0, x1, wx) = taps(uc, view.width);
+        let (y0, y1, wy) = taps(vr, view.height);
+        let width = _mm512_set1_epi64(view.width as i64);
+        let three = _mm512_set1_epi64(3);
+        let offset = |y: __m512i, x: __m512i| {
+            _mm512_mullo_epi64(_mm512_add_epi64(_mm512_mullo_epi64(y, width), x), three)
+        };
+        let (o00, o01, o10, o11) = (
+            offset(y0, x0),
+            offset(y0, x1),
+            offset(y1, x0),
+            offset(y1, x1),
+        );
+        // o11 is the largest of the four; each load reads four bytes.
+        let limit = _mm512_set1_epi64(view.data.len() as i64 - 4);
+        if _mm512_mask_cmpgt_epi64_mask(inside, o11, limit) != 0 {
+            return None;
+        }
+        let base = view.data.as_ptr() as *const i32;
+        let none = _mm256_setzero_si256();
+        let gather = |o: __m512i| _mm512_mask_i64gather_epi32::<1>(none, inside, o, base);
+        let (a, b, c, d) = (gather(o00), gather(o01), gather(o10), gather(o11));
+        let one = _mm256_set1_epi32(WEIGHT_ONE as i32);
+        let (wx1, wy1) = (_mm256_sub_epi32(one, wx), _mm256_sub_epi32(one, wy));
+        let round = _mm256_set1_epi32(1 << (2 * WEIGHT_BITS - 1));
+        let byte = _mm256_set1_epi32(0xff);
+        let mut packed = _mm256_setzero_si256();
+        for shift in [0, 8, 16] {
+            let s = _mm_cvtsi32_si128(shift);
+            let channel = |v: __m256i| _mm256_and_si256(_mm256_srl_epi32(v, s), byte);
+            let lerp = |p: __m256i, q: __m256i| {
+                _mm256_add_epi32(
+                    _mm256_mullo_epi32(channel(p), wx1),
+                    _mm256_mullo_epi32(channel(q), wx),
+                )
+            };
+            let (top, bottom) = (lerp(a, b), lerp(c, d));
+            let mixed = _mm256_add_epi32(
+                _mm256_add_epi32(_mm256_mullo_epi32(top, wy1), _mm256_mullo_epi32(bottom, wy)),
+                round,
+            );
+            let value = _mm256_srli_epi32::<{ 2 * WEIGHT_BITS as i32 }>(mixed);
+            packed = _mm256_or_si256(packed, _mm256_sll_epi32(value, s));
+        }
+        let mut out = [0u32; 8];
+        _mm256_storeu_si256(out.as_mut_ptr() as *mut __m256i, packed);
+        Some((inside, out))
     }
 }
 
@@ -678,7 +891,79 @@ mod tests {
         assert!(m.paste(&RgbImage::new(3, 2, &v), pose).is_err());
     }
 
+    /// Pastes `poses` of a varied view into two maps, one eight pixels at a time and one pixel
+    /// at a time; both must hold the same canvas and report the same of every paste.
+    #[cfg(target_arch = "x86_64")]
+    fn eight_and_one(size_px: usize, view: (usize, usize), poses: &[(f64, f64, f64, f64)]) {
+        if !paste_simd::available() {
+            eprintln!("no AVX-512 F and DQ here: nothing to compare");
+            return;
+        }
+        let (w, h) = view;
+        let pixels: Vec<u8> = (0..w * h * 3)
+            .map(|i| ((i as u32).wrapping_mul(2_654_435_761) >> 11) as u8)
+            .collect();
+        let (mut eight, mut one) = (
+            map(size_px, Filter::Bilinear),
+            map(size_px, Filter::Bilinear),
+        );
+        for &(x, y, side_m, heading_deg) in poses {
+            let pose = ViewPose {
+                x,
+                y,
+                side_m,
+                heading_deg,
+            };
+            let img = RgbImage::new(w, h, &pixels);
+            // SAFETY: AVX-512 F and DQ and AVX2 are present (checked above).
+            let a = unsafe { eight.paste_avx512(&img, pose) };
+            let b = one.paste_any::<false>(&img, pose);
+            assert_eq!(a, b, "{pose:?}");
+            assert_eq!(eight.take_changed(), one.take_changed(), "{pose:?}");
+            assert_eq!(eight.region(), one.region(), "{pose:?}");
+            assert!(eight.rgb == one.rgb, "{pose:?}: the canvases differ");
+            assert!(eight.explored == one.explored, "{pose:?}");
+        }
+    }
+
+    /// Enlarging, shrinking and rotated views, views over the canvas's edges (clipped runs go one
+    /// pixel at a time) and views whose samples reach the view's last pixel.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn eight_at_a_time_paints_what_one_at_a_time_does() {
+        eight_and_one(
+            96,
+            (37, 23),
+            &[
+                (0.0, 0.0, 40.0, 0.0),
+                (3.3, -2.1, 11.0, 17.0),
+                (-20.0, 15.0, 60.0, 123.4),
+                (44.0, -40.0, 30.0, 271.0),
+                (0.25, 0.75, 7.0, 90.0),
+                (0.0, 0.0, 40.0, 180.0),
+                (10.0, 10.0, 150.0, 45.0),
+            ],
+        );
+        // Axis-aligned, so that the last column and row of samples read the view's last pixel.
+        eight_and_one(
+            64,
+            (16, 16),
+            &[(0.0, 0.0, 16.0, 0.0), (0.5, -0.5, 15.0, 0.0)],
+        );
+    }
+
     proptest::proptest! {
+        #[cfg(target_arch = "x86_64")]
+        #[test]
+        fn eight_at_a_time_paints_what_one_at_a_time_does_anywhere(
+            poses in proptest::collection::vec(
+                (-40.0f64..40.0, -40.0f64..40.0, 1.0f64..90.0, 0.0f64..360.0), 1..5),
+            w in 1usize..40,
+            h in 1usize..40,
+        ) {
+            eight_and_one(80, (w, h), &poses);
+        }
+
         /// Whatever the poses, the kept rectangle equals the bounding box of the explored mask
         /// and the explored count equals the mask's population.
         #[test]
