@@ -352,7 +352,7 @@ impl GlobalMap {
             let (a, b) = (-f0 / slope, (hi - f0) / slope);
             (a.min(b), a.max(b))
         };
-        let eight = EIGHT && self.cfg.filter == Filter::Bilinear;
+        let by_eight = EIGHT && self.cfg.filter == Filter::Bilinear;
         for row in row_lo..=row_hi {
             let dy = y_max - (row as f64 + 0.5) * mpp - pose.y;
             let (dy_sin, dy_cos) = (dy * sin_h, dy * cos_h);
@@ -371,10 +371,11 @@ impl GlobalMap {
             while i <= last_i {
                 let (col, iu) = (col_lo + i, i as usize);
                 #[cfg(target_arch = "x86_64")]
-                if eight && inside_rows && i + 8 <= last_i + 1 && col >= 0 && col + 8 <= n as i64 {
+                if by_eight && inside_rows && i + 8 <= last_i + 1 && col >= 0 && col + 8 <= n as i64
+                {
                     // SAFETY: `EIGHT` is only true inside `paste_avx512`, whose features these
                     // are; columns iu .. iu + 8 are within dx_cos and dx_sin (i + 7 <= last_i).
-                    let eight = unsafe {
+                    let samples = unsafe {
                         paste_simd::bilinear8(
                             view,
                             dx_cos[iu..iu + 8].try_into().expect("8 columns"),
@@ -383,7 +384,7 @@ impl GlobalMap {
                             k,
                         )
                     };
-                    if let Some((inside, rgb)) = eight {
+                    if let Some((inside, rgb)) = samples {
                         for (j, p) in rgb.iter().enumerate() {
                             if inside & (1 << j) != 0 {
                                 painter.put(
