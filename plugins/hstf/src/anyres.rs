@@ -7,7 +7,11 @@
 
 use std::ops::Range;
 
-use crate::raster::{ColumnTaps, Filter, RgbRect, RowRenderer, Tap};
+use crate::raster::{prefetch, ColumnTaps, Filter, RgbRect, RowRenderer, Tap};
+
+/// How many output rows ahead of the one being rendered their lines are requested: about 8 KB
+/// for 224-pixel rows.
+const OUT_AHEAD: usize = 12;
 
 /// A tile grid: `rows × cols` tiles.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -160,9 +164,18 @@ impl Fit {
         }));
         let mut renderer = RowRenderer::new(*src, &taps);
         let last = part_rows.end.min(rows);
+        let out_line = |r: usize| 3 * (r * cols + ca)..3 * (r * cols + cb);
+        for r in part_rows.start..(part_rows.start + OUT_AHEAD).min(last) {
+            prefetch(out, out_line(r));
+        }
         for r in part_rows.start..last {
             let tr = row0 + r;
-            let line = &mut out[3 * (r * cols + ca)..3 * (r * cols + cb)];
+            // `out` is the plugin's output buffer, out of the caches after the graphs of a step
+            // ran: without asking ahead, each row's stores wait for its lines to be read.
+            if r + OUT_AHEAD < last {
+                prefetch(out, out_line(r + OUT_AHEAD));
+            }
+            let line = &mut out[out_line(r)];
             if tr < self.off_v || tr >= self.off_v + self.new_h || c_lo == c_hi {
                 line.fill(0);
                 continue;

@@ -543,22 +543,8 @@ impl<'a> RowRenderer<'a> {
 /// the caches, and a read that waits for memory costs as much as a hundred pixels' arithmetic.
 #[inline]
 pub fn prefetch(data: &[u8], range: std::ops::Range<usize>) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        let end = range.end.min(data.len());
-        let mut at = range.start;
-        while at < end {
-            // SAFETY: a prefetch is only a hint and never faults; `at` is inside `data`.
-            unsafe {
-                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
-                    data.as_ptr().add(at) as *const i8,
-                )
-            };
-            at += 64;
-        }
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    let _ = (data, range);
+    let end = range.end.min(data.len());
+    aeronav_plugin_sdk::prefetch(&data[range.start.min(end)..end]);
 }
 
 /// A rectangle inside a larger RGB8 buffer of `stride` pixels per row. Sampling outside the

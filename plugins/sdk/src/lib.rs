@@ -46,6 +46,32 @@ pub use inputs::{require_finite, FloatElement, Inputs, Tensor};
 pub use outputs::{CallId, OutputElement, Outputs};
 pub use serde_json;
 
+/// Asks the CPU to start loading every cache line that `data` spans, so that the lines arrive
+/// while other work runs. When the host calls a plugin, its graphs have usually just pushed the
+/// plugin's buffers out of the caches; a store to a line that is not cached waits for the line
+/// to be read first, so output buffers about to be written gain from this as much as inputs. Only
+/// a hint: it never faults and changes no value.
+#[inline]
+pub fn prefetch<T>(data: &[T]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let start = data.as_ptr() as usize;
+        let end = start + std::mem::size_of_val(data);
+        let mut line = start & !63;
+        while line < end {
+            // SAFETY: a prefetch is only a hint and never faults, whatever the address.
+            unsafe {
+                std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+                    line as *const i8,
+                )
+            };
+            line += 64;
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = data;
+}
+
 /// A plugin: one configured instance per [`Plugin::create`], one episode per [`Plugin::reset`],
 /// one step per [`Plugin::process`].
 pub trait Plugin: Sized + Send + 'static {
