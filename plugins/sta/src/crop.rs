@@ -1,6 +1,8 @@
 //! The math of STA's inputs: adaptive average pooling of a feature grid, the cell discs around a
 //! projected waypoint, and the gathering of those cells from the map's feature grid.
 
+use aeronav_plugin_sdk::prefetch;
+
 /// Integer cell offsets `(d_row, d_col)` whose Euclidean length is at most `radius`, ordered by
 /// distance, then row, then column. Slot `k` of a crop always holds the same offset, so a learned
 /// attention sees a fixed layout, and the offsets of any smaller radius are a prefix: for radius
@@ -75,6 +77,10 @@ pub fn project_cell(grid_from_world: &[f64; 6], x: f64, y: f64) -> (i64, i64) {
     (v.floor() as i64, u.floor() as i64)
 }
 
+/// How many slots ahead of the one being written [`gather_crop`] asks for the output's lines
+/// (4 KB at 256 channels).
+const AHEAD_SLOTS: usize = 4;
+
 /// A feature grid `rows × cols × dim`, row-major, channels last.
 #[derive(Debug, Clone, Copy)]
 pub struct FeatureGrid<'a> {
@@ -100,9 +106,18 @@ pub fn gather_crop(
     let mut valid = 0;
     // Each slot is written once, with the cell's features or with zeros: at a full history
     // this is a megabyte per step.
+    // `tokens` is the plugin's output buffer, out of the caches after the host's graphs ran: its
+    // lines are asked for a few slots ahead, so that the stores do not each wait for a read.
+    let slot_span = |slot: usize| slot * d..(slot + 1) * d;
+    for slot in 0..AHEAD_SLOTS.min(offsets.len()) {
+        prefetch(&tokens[slot_span(slot)]);
+    }
     for (slot, &(dr, dc)) in offsets.iter().enumerate() {
+        if slot + AHEAD_SLOTS < offsets.len() {
+            prefetch(&tokens[slot_span(slot + AHEAD_SLOTS)]);
+        }
         let (r, c) = (center.0 + dr, center.1 + dc);
-        let dst = &mut tokens[slot * d..(slot + 1) * d];
+        let dst = &mut tokens[slot_span(slot)];
         if r < 0 || c < 0 || r >= map.rows as i64 || c >= map.cols as i64 {
             dst.fill(0.0);
             mask[slot] = 0.0;
