@@ -8,7 +8,7 @@
 //! - [`drive`] runs benchmark episodes and [`dump`] writes what the navigator saw and decided, so
 //!   that `bench/python/aeronav_reference.py` (numpy + Python onnxruntime, the same bundle) can
 //!   replay it and must reach the same decisions.
-//! - `src/bin/plugin_steps.rs` times the hstf and sta plugins alone through the C ABI;
+//! - `src/bin/plugin_steps.rs` times the hstf, sta and pnaq plugins alone through the C ABI;
 //!   `src/bin/plugin_ab.rs` runs two builds of the plugins inside navigators, side by side.
 
 pub mod chart;

@@ -1,5 +1,7 @@
-//! Per-step cost of the hstf and sta plugins, through the real C ABI, as the episode's history
-//! grows: the time of one `process` call after 1, 10 and 100 earlier steps of the same episode.
+//! Per-step cost of the hstf, sta and pnaq plugins, through the real C ABI, as the episode's
+//! history grows: the time of one `process` call after 1, 10 and 100 earlier steps of the same
+//! episode. pnaq's work is a few scalar operations, so its rows are mostly the cost of a call
+//! itself, and with `--cold` that of a call whose code and data are out of the caches.
 //! Medians of repeated runs (each run replays the history from a reset, untimed), plain
 //! `std::time::Instant`, after a warm-up run.
 //!
@@ -194,6 +196,46 @@ fn bench_sta(sp: &PluginSearchPath, timing: Timing, rows: &mut Vec<Row>) {
     }
 }
 
+fn bench_pnaq(sp: &PluginSearchPath, timing: Timing, rows: &mut Vec<Row>) {
+    // The default bundle's decision rule, with budgets large enough that every step is decided
+    // by the heads (no step limit, no questions).
+    let spec = PluginSpec {
+        config: json!({"variant": "paper", "stop_threshold": 0.7, "horizontal_scale_m": 50.0,
+                       "vertical_scale_m": 10.0, "max_steps": 1_000_000, "question_budget": 0}),
+        ..PluginSpec::new(PluginKind::Decision, "aeronav.pnaq")
+    };
+    let mut inst = sp.load(&spec).unwrap_or_else(|e| panic!("{e}"));
+    let (horizontal, vertical, stop, progress, ask) =
+        ([0.3f32, -0.2], 0.1f32, -3.0f32, 0.2f32, -5.0f32);
+    for &h in &HISTORY {
+        let (median, min) = time_step(&mut inst, h, timing, |inst, k| {
+            let p = pose(k, 100.0);
+            let pose = [p[0], p[1], 50.0, p[3]];
+            let inputs = [
+                TensorRef::new("pose", &[4], &pose).unwrap(),
+                TensorRef::new("horizontal", &[2], &horizontal).unwrap(),
+                TensorRef::scalar("vertical", &vertical).unwrap(),
+                TensorRef::scalar("stop_logit", &stop).unwrap(),
+                TensorRef::scalar("progress_logit", &progress).unwrap(),
+                TensorRef::scalar("ask_logit", &ask).unwrap(),
+            ];
+            let out = inst.process(&inputs).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(
+                out.scalar::<i64>("decision").expect("decision"),
+                0,
+                "a move"
+            );
+        });
+        rows.push(Row {
+            plugin: "pnaq",
+            setting: "paper variant, one move decided from the heads".into(),
+            history: h,
+            median,
+            min,
+        });
+    }
+}
+
 fn main() {
     let args: Vec<String> = std::env::args().collect();
     let mut reps = 15usize;
@@ -234,6 +276,7 @@ fn main() {
     let timing = Timing { reps, cold };
     bench_hstf(&sp, timing, &mut rows);
     bench_sta(&sp, timing, &mut rows);
+    bench_pnaq(&sp, timing, &mut rows);
 
     let threads = std::thread::available_parallelism().map_or(0, |n| n.get());
     let caches = if cold {
