@@ -104,14 +104,14 @@ pub fn gather_crop(
 ) -> usize {
     let d = map.dim;
     let mut valid = 0;
-    // Each slot is written once, with the cell's features or with zeros: at a full history
-    // this is a megabyte per step.
     // `tokens` is the plugin's output buffer, out of the caches after the host's graphs ran: its
     // lines are asked for a few slots ahead, so that the stores do not each wait for a read.
     let slot_span = |slot: usize| slot * d..(slot + 1) * d;
     for slot in 0..AHEAD_SLOTS.min(offsets.len()) {
         prefetch(&tokens[slot_span(slot)]);
     }
+    // Each slot is written once, with the cell's features or with zeros: at a full history
+    // this is a megabyte per step.
     for (slot, &(dr, dc)) in offsets.iter().enumerate() {
         if slot + AHEAD_SLOTS < offsets.len() {
             prefetch(&tokens[slot_span(slot + AHEAD_SLOTS)]);
