@@ -40,6 +40,11 @@ pub struct LoadOptions {
     /// Where the graphs ONNX Runtime optimised for this machine are kept between processes
     /// ([`crate::graph_cache`]).
     pub graph_cache: GraphCache,
+    /// Roles opened as this many single-threaded sessions ("lanes"; 0 counts as 1) instead of one
+    /// session on the shared pool, so that a pipeline can run one image per core side by side
+    /// ([`LoadedBundle::lanes`]). Each lane is a session of its own: its weights are a copy,
+    /// except those mapped from the graph cache's file, whose pages the lanes share.
+    pub lanes: BTreeMap<String, usize>,
 }
 
 /// The graph roles a pipeline (by its manifest name, `aerialvla` or `citynav`) runs: what a
@@ -120,6 +125,8 @@ pub struct LoadedGraph {
 pub struct LoadedBundle {
     pub bundle: Bundle,
     pub graphs: BTreeMap<String, Arc<LoadedGraph>>,
+    /// Per role opened in lanes ([`LoadOptions::lanes`]), its sessions after the one in `graphs`.
+    extra_lanes: BTreeMap<String, Vec<Arc<LoadedGraph>>>,
     /// Tokenizers parsed during the load, once verified (see [`Bundle::load`]), until the
     /// encoder or generator that needs one takes it.
     parsed_tokenizers: Mutex<BTreeMap<String, Tokenizer>>,
@@ -507,10 +514,13 @@ impl Bundle {
         let path = self
             .file_path(&spec.file)
             .map_err(|e| vec![self.problem(Some(label), Some(&spec.file), e)])?;
-        let threads = options
-            .intra_threads
-            .or(spec.intra_threads)
-            .unwrap_or(DEFAULT_INTRA_THREADS);
+        let threads = match options.lanes.contains_key(label) {
+            true => 1,
+            false => options
+                .intra_threads
+                .or(spec.intra_threads)
+                .unwrap_or(DEFAULT_INTRA_THREADS),
+        };
         let cannot_load = |e: Error| {
             vec![self.problem(
                 Some(label),
@@ -657,6 +667,7 @@ impl Bundle {
             });
             let runtime = ort_env::runtime(options.ort_library.as_deref());
             let mut graphs = BTreeMap::new();
+            let mut extra_lanes = BTreeMap::new();
             let mut opened = Vec::new();
             for (choice, slot) in list.iter().zip(slots) {
                 let Ok(rt) = runtime else {
@@ -676,21 +687,47 @@ impl Bundle {
                     Some(cached) => open(Opening::Cached(cached)).or_else(|_| open(source)),
                     None => open(source),
                 };
-                match opening {
-                    Ok((path, session, from_cache)) => {
-                        graphs.insert(
-                            choice.role.clone(),
-                            Arc::new(LoadedGraph {
-                                role: choice.role.clone(),
-                                variant: choice.variant.clone(),
-                                spec: choice.spec.clone(),
-                                path,
-                                cached: from.filter(|_| from_cache),
-                                session: Mutex::new(session),
-                            }),
-                        );
+                let graph = |(path, session, from_cache): (PathBuf, Session, bool)| {
+                    Arc::new(LoadedGraph {
+                        role: choice.role.clone(),
+                        variant: choice.variant.clone(),
+                        spec: choice.spec.clone(),
+                        path,
+                        cached: from.clone().filter(|_| from_cache),
+                        session: Mutex::new(session),
+                    })
+                };
+                let first_from_cache = match opening {
+                    Ok(first) => {
+                        let from_cache = first.2;
+                        graphs.insert(choice.role.clone(), graph(first));
+                        from_cache
                     }
-                    Err(mut p) => opened.append(&mut p),
+                    Err(mut p) => {
+                        opened.append(&mut p);
+                        continue;
+                    }
+                };
+                // The other lanes open what the first opened: the cached graph when it came from
+                // there, else the bundle's (the first may have just written the cache's copy,
+                // which the next process will use).
+                let lanes = options.lanes.get(&choice.role).copied().unwrap_or(1);
+                let mut more = Vec::new();
+                for _ in 1..lanes {
+                    let again = match (&from, first_from_cache) {
+                        (Some(cached), true) => open(Opening::Cached(cached)),
+                        _ => open(Opening::Source(None, None)),
+                    };
+                    match again {
+                        Ok(lane) => more.push(graph(lane)),
+                        Err(mut p) => {
+                            opened.append(&mut p);
+                            break;
+                        }
+                    }
+                }
+                if !more.is_empty() {
+                    extra_lanes.insert(choice.role.clone(), more);
                 }
             }
             let verified = hasher.join().unwrap_or_else(|_| {
@@ -708,8 +745,9 @@ impl Bundle {
                 true => parsed,
                 false => BTreeMap::new(),
             };
-            (runtime, graphs, verified, opened, parsed)
+            (runtime, (graphs, extra_lanes), verified, opened, parsed)
         });
+        let (graphs, extra_lanes) = graphs;
         if !verified.is_empty() {
             return Err(self.invalid(verified));
         }
@@ -720,6 +758,7 @@ impl Bundle {
         Ok(LoadedBundle {
             bundle: self,
             graphs,
+            extra_lanes,
             parsed_tokenizers: Mutex::new(parsed),
         })
     }
@@ -792,6 +831,7 @@ impl LoadedBundle {
         LoadedBundle {
             bundle,
             graphs,
+            extra_lanes: BTreeMap::new(),
             parsed_tokenizers: Mutex::new(BTreeMap::new()),
         }
     }
@@ -802,6 +842,14 @@ impl LoadedBundle {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .remove(key)
+    }
+
+    /// Every session of `role`: the lanes it was opened in ([`LoadOptions::lanes`]), or its one
+    /// session.
+    pub fn lanes(&self, role: &str) -> Result<Vec<Arc<LoadedGraph>>> {
+        let mut all = vec![self.graph(role)?];
+        all.extend(self.extra_lanes.get(role).into_iter().flatten().cloned());
+        Ok(all)
     }
 
     pub fn graph(&self, role: &str) -> Result<Arc<LoadedGraph>> {

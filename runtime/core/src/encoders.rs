@@ -2,7 +2,7 @@
 //! contextual states with their mask or one sentence embedding.
 
 use std::path::PathBuf;
-use std::sync::{Arc, Mutex};
+use std::sync::{mpsc, Arc, Mutex};
 
 use tokenizers::{Tokenizer, TruncationDirection, TruncationParams, TruncationStrategy};
 
@@ -24,6 +24,94 @@ pub struct VisionEncoder {
     /// At most this many images go through the vision graph in one call: ONNX Runtime's
     /// activation memory grows with the batch, much faster than the batch saves time.
     images_per_call: usize,
+    /// The second lane of a side-by-side encoder ([`VisionEncoder::side_by_side`]).
+    helper: Option<HelperLane>,
+}
+
+/// How long the second lane's thread polls for its next images before it sleeps. A thread woken
+/// from sleep on a core that sat idle starts its image late, and the step waits for it
+/// (bench/README.md, "Session 25"). ONNX Runtime's pool worker spins for about 55 ms after each run
+/// on the same grounds; a CityNav step that runs side by side leaves that pool idle.
+const LANE_SPIN: std::time::Duration = std::time::Duration::from_millis(30);
+
+/// The second core's lane of a side-by-side encoder: a thread of its own that runs single-threaded
+/// sessions of the vision graph (and the projector) of its own on the pixels it is sent.
+struct HelperLane {
+    jobs: Option<mpsc::Sender<Tensor>>,
+    /// The tokens of each job, with its pixel buffer for the next one.
+    results: mpsc::Receiver<(Result<Tensor>, Tensor)>,
+    thread: Option<std::thread::JoinHandle<()>>,
+    pixels: Vec<f32>,
+}
+
+impl HelperLane {
+    fn start(vision: Arc<LoadedGraph>, projector: Option<Arc<LoadedGraph>>) -> Result<HelperLane> {
+        let (jobs, inbox) = mpsc::channel::<Tensor>();
+        let (outbox, results) = mpsc::channel();
+        let thread = std::thread::Builder::new()
+            .name("aeronav-vision-lane".into())
+            .spawn(move || {
+                let mut next = inbox.recv();
+                while let Ok(pixels) = next {
+                    let tokens = encode_pixels(&vision, projector.as_deref(), &pixels);
+                    if outbox.send((tokens, pixels)).is_err() {
+                        break;
+                    }
+                    let idle = std::time::Instant::now();
+                    next = loop {
+                        match inbox.try_recv() {
+                            Ok(job) => break Ok(job),
+                            Err(mpsc::TryRecvError::Disconnected) => break Err(mpsc::RecvError),
+                            Err(mpsc::TryRecvError::Empty) if idle.elapsed() < LANE_SPIN => {
+                                std::hint::spin_loop()
+                            }
+                            Err(mpsc::TryRecvError::Empty) => break inbox.recv(),
+                        }
+                    };
+                }
+            })
+            .map_err(|e| Error::Ort {
+                context: "starting the vision encoder's second lane".into(),
+                message: format!("cannot start its thread: {e}"),
+            })?;
+        Ok(HelperLane {
+            jobs: Some(jobs),
+            results,
+            thread: Some(thread),
+            pixels: Vec::new(),
+        })
+    }
+
+    fn stopped() -> Error {
+        Error::Ort {
+            context: "encoding images on the vision encoder's second lane".into(),
+            message: "its thread stopped".into(),
+        }
+    }
+}
+
+impl Drop for HelperLane {
+    fn drop(&mut self) {
+        // A closed channel ends the thread's loop.
+        drop(self.jobs.take());
+        if let Some(thread) = self.thread.take() {
+            let _ = thread.join();
+        }
+    }
+}
+
+/// Tokens of preprocessed `pixels` [n, 3, H, W]: the vision graph, then the projector when given,
+/// which reads the tokens where ONNX Runtime wrote them.
+fn encode_pixels(
+    vision: &LoadedGraph,
+    projector: Option<&LoadedGraph>,
+    pixels: &Tensor,
+) -> Result<Tensor> {
+    let inputs = [("pixel_values", Input::Tensor(pixels))];
+    match projector {
+        Some(p) => vision.run_then(&inputs, "tokens", |shape, data| project(p, shape, data)),
+        None => take(vision.run_inputs(&inputs)?, "tokens"),
+    }
 }
 
 impl VisionEncoder {
@@ -46,7 +134,34 @@ impl VisionEncoder {
             preprocess,
             pixels: Vec::new(),
             images_per_call: usize::MAX,
+            helper: None,
         })
+    }
+
+    /// Encodes a batch in two halves side by side, the first on the calling thread and the second
+    /// on a thread of the encoder's own, each with single-threaded sessions of `role` (and the
+    /// projector): the two lanes that the load opened ([`crate::bundle::LoadOptions::lanes`]).
+    /// Each core then runs a whole image without waiting for the other at every operator, as one
+    /// call on the shared pool of two threads does. The tokens are the same bit for bit.
+    pub fn side_by_side(
+        bundle: &LoadedBundle,
+        role: &str,
+        projector: bool,
+    ) -> Result<VisionEncoder> {
+        let second = |r: &str| -> Result<Arc<LoadedGraph>> {
+            bundle.lanes(r)?.get(1).cloned().ok_or_else(|| Error::Role {
+                bundle: bundle.bundle.dir.clone(),
+                role: r.into(),
+                message: "expected the role opened in two lanes (`LoadOptions::lanes`) for side-by-side encoding, found one session".into(),
+            })
+        };
+        let helper_projector = match projector {
+            true => Some(second("projector")?),
+            false => None,
+        };
+        let mut encoder = VisionEncoder::new(bundle, role, projector)?;
+        encoder.helper = Some(HelperLane::start(second(role)?, helper_projector)?);
+        Ok(encoder)
     }
 
     /// Encodes with the vision graph in two parts: `vision_stem` on at most `images_per_call`
@@ -64,6 +179,26 @@ impl VisionEncoder {
     /// Whether this encoder runs a split vision graph ([`Self::split`]).
     pub fn is_split(&self) -> bool {
         self.trunk.is_some()
+    }
+
+    /// The first half of `images` on this thread, the rest on the helper lane, at the same time.
+    fn encode_side_by_side(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
+        let (mine, theirs) = images.split_at(images.len().div_ceil(2));
+        let helper = self.helper.as_mut().ok_or_else(HelperLane::stopped)?;
+        let theirs = preprocess_into(&self.preprocess, theirs, std::mem::take(&mut helper.pixels));
+        let jobs = helper.jobs.as_ref().ok_or_else(HelperLane::stopped)?;
+        jobs.send(theirs).map_err(|_| HelperLane::stopped())?;
+        let pixels = preprocess_into(&self.preprocess, mine, std::mem::take(&mut self.pixels));
+        let first = encode_pixels(&self.vision, self.projector.as_deref(), &pixels);
+        if let TensorData::F32(v) = pixels.data {
+            self.pixels = v;
+        }
+        // Always collected, whatever this lane's result, so that no answer is left for the next call.
+        let (rest, their_pixels) = helper.results.recv().map_err(|_| HelperLane::stopped())?;
+        if let TensorData::F32(v) = their_pixels.data {
+            helper.pixels = v;
+        }
+        append_images(reserve_images(first?, images.len()), rest?, "tokens")
     }
 
     /// Limits how many images one vision call encodes (at least 1); [`Self::encode_batch`]
@@ -86,6 +221,9 @@ impl VisionEncoder {
     /// Tokens [n, tokens, dim] of n images, in calls of at most `images_per_call` images, then
     /// through the projector as one batch.
     pub fn encode_batch(&mut self, images: &[ImageView<'_>]) -> Result<Tensor> {
+        if images.len() >= 2 && self.helper.is_some() {
+            return self.encode_side_by_side(images);
+        }
         if !images.is_empty() && images.len() <= self.images_per_call && self.trunk.is_none() {
             if let Some(projector) = self.projector.clone() {
                 // One call: the tokens go from ONNX Runtime's output to the projector uncopied.
@@ -180,17 +318,7 @@ impl VisionEncoder {
 
     /// The images' pixel values [n, 3, H, W], in the buffer of the last call.
     fn preprocess_batch(&mut self, images: &[ImageView<'_>]) -> Tensor {
-        let (w, h) = (
-            self.preprocess.width as usize,
-            self.preprocess.height as usize,
-        );
-        let mut batch = std::mem::take(&mut self.pixels);
-        batch.clear();
-        batch.resize(images.len() * 3 * w * h, 0.0);
-        for (image, out) in images.iter().zip(batch.chunks_exact_mut(3 * w * h)) {
-            preprocess_to(image, &self.preprocess, out);
-        }
-        Tensor::f32([images.len(), 3, h, w], batch)
+        preprocess_into(&self.preprocess, images, std::mem::take(&mut self.pixels))
     }
 
     /// Keeps the pixel buffer for the next call.
@@ -199,6 +327,17 @@ impl VisionEncoder {
             self.pixels = v;
         }
     }
+}
+
+/// The images' pixel values [n, 3, H, W], written into `buffer`.
+fn preprocess_into(pp: &ImagePreprocess, images: &[ImageView<'_>], mut buffer: Vec<f32>) -> Tensor {
+    let (w, h) = (pp.width as usize, pp.height as usize);
+    buffer.clear();
+    buffer.resize(images.len() * 3 * w * h, 0.0);
+    for (image, out) in images.iter().zip(buffer.chunks_exact_mut(3 * w * h)) {
+        preprocess_to(image, pp, out);
+    }
+    Tensor::f32([images.len(), 3, h, w], buffer)
 }
 
 /// The projector's embeddings of tokens that another graph wrote (borrowed, not copied).

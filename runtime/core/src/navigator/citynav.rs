@@ -39,6 +39,35 @@ pub(crate) struct Shared {
     model_dim: usize,
 }
 
+/// The sessions a side-by-side CityNav step opens ([`crate::bundle::LoadOptions::lanes`]): the
+/// vision graph and the projector in two single-threaded lanes, one per image and core, and the
+/// other graphs single-threaded. A step then never runs a graph on the shared pool, whose worker
+/// keeps spinning on the second core for milliseconds after each run and would slow the lane
+/// that runs there.
+pub(crate) const SIDE_BY_SIDE_LANES: [(&str, usize); 4] = [
+    ("vision", 2),
+    ("projector", 2),
+    ("citynav_policy", 1),
+    ("text_encoder", 1),
+];
+
+/// Whether the landmark map and the view are encoded side by side, one per core
+/// (`pipelines.citynav.side_by_side`, default true, unless `chosen` says), or as one batch on
+/// the shared pool.
+pub(crate) fn side_by_side(params: &serde_json::Value, chosen: Option<bool>) -> Result<bool> {
+    if let Some(c) = chosen {
+        return Ok(c);
+    }
+    match params.get("side_by_side") {
+        None => Ok(true),
+        Some(v) => v.as_bool().ok_or_else(|| Error::InvalidInput {
+            what: "manifest field `pipelines.citynav.side_by_side`".into(),
+            expected: "true or false".into(),
+            found: v.to_string(),
+        }),
+    }
+}
+
 fn param_f64(params: &serde_json::Value, key: &str, default: f64) -> Result<f64> {
     match params.get(key) {
         None => Ok(default),
@@ -61,10 +90,10 @@ impl Shared {
     ) -> Result<Shared> {
         if let Some(obj) = params.as_object() {
             for key in obj.keys() {
-                if !["max_steps", "min_z_m", "max_z_m"].contains(&key.as_str()) {
+                if !["max_steps", "min_z_m", "max_z_m", "side_by_side"].contains(&key.as_str()) {
                     return Err(Error::Manifest {
                         bundle: bundle.bundle.dir.clone(),
-                        message: format!("field `pipelines.citynav.{key}`: unknown parameter; expected max_steps, min_z_m or max_z_m"),
+                        message: format!("field `pipelines.citynav.{key}`: unknown parameter; expected max_steps, min_z_m, max_z_m or side_by_side"),
                     });
                 }
             }
@@ -133,7 +162,7 @@ fn read_vocabulary(ag: &mut PluginInstance) -> Result<Vocabulary> {
 }
 
 pub(crate) struct EpisodeState {
-    /// The landmark map and the view, encoded as one batch.
+    /// The landmark map and the view, encoded side by side or as one batch.
     encoder: VisionEncoder,
     grouping: PluginInstance,
     instruction: TextStates,
@@ -154,7 +183,10 @@ impl EpisodeState {
             .reset()
             .map_err(|e| plugin_err("action_grouping", e))?;
         Ok(EpisodeState {
-            encoder: VisionEncoder::new(&nav.bundle, "vision", true)?,
+            encoder: match nav.bundle.lanes("vision")?.len() {
+                1 => VisionEncoder::new(&nav.bundle, "vision", true)?,
+                _ => VisionEncoder::side_by_side(&nav.bundle, "vision", true)?,
+            },
             grouping,
             instruction: sh.text.encode(&format!("[INS] {}", instruction.trim()))?,
             history_features: Vec::new(),

@@ -200,6 +200,10 @@ pub struct NavigatorOptions {
     /// stops; only the pipeline's step limit ends the episode. For soaks and for hosts that land
     /// the drone themselves.
     pub may_stop: bool,
+    /// Whether CityNav encodes its two images side by side, one per core
+    /// (`pipelines.citynav.side_by_side`, which this replaces when set): for benchmarks that
+    /// compare both ways in one process.
+    pub citynav_side_by_side: Option<bool>,
 }
 
 /// Who writes the question of an ASK decision.
@@ -223,6 +227,7 @@ impl Default for NavigatorOptions {
             plugin_overrides: Default::default(),
             questions: QuestionSource::Decoder,
             may_stop: true,
+            citynav_side_by_side: None,
         }
     }
 }
@@ -294,6 +299,15 @@ impl Navigator {
                 };
             }
             load.roles = Some(roles);
+        }
+        if pipeline == PipelineKind::CityNav
+            && load.lanes.is_empty()
+            && citynav::side_by_side(&params, options.citynav_side_by_side)?
+        {
+            load.lanes = citynav::SIDE_BY_SIDE_LANES
+                .iter()
+                .map(|&(role, n)| (role.to_string(), n))
+                .collect();
         }
         // The plugins (hashed, loaded and configured once) open on a thread of their own while the
         // graphs open: the opening keeps one core busy, the hashing only part of the other.
