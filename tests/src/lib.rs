@@ -72,6 +72,12 @@ pub fn run_python(script: &str, args: &[&str]) -> String {
     String::from_utf8(out.stdout).unwrap()
 }
 
+/// The shape and the bit patterns of an f32 tensor: for comparing tokens bit for bit.
+pub fn f32_bits(t: &aeronav_core::tensor::Tensor) -> (Vec<usize>, Vec<u32>) {
+    let data = t.as_f32().expect("f32 tokens");
+    (t.shape.clone(), data.iter().map(|v| v.to_bits()).collect())
+}
+
 /// A synthetic camera view that depends on the pose, so that moving changes what the drone sees.
 pub fn view_at(pose: &aeronav_core::navigator::Pose, size: usize) -> Vec<u8> {
     let mut v = Vec::with_capacity(size * size * 3);

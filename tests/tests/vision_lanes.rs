@@ -13,14 +13,8 @@ use aeronav_core::image::ImageView;
 use aeronav_core::navigator::{
     Action, Navigator, NavigatorOptions, Observation, PipelineKind, Pose,
 };
-use aeronav_core::tensor::Tensor;
-use aeronav_tests::{default_bundle, tiny_bundle, tiny_copy, view_at};
+use aeronav_tests::{default_bundle, f32_bits, tiny_bundle, tiny_copy, view_at};
 use serde_json::json;
-
-fn f32_bits(t: &Tensor) -> (Vec<usize>, Vec<u32>) {
-    let data = t.as_f32().expect("f32 tokens");
-    (t.shape.clone(), data.iter().map(|v| v.to_bits()).collect())
-}
 
 #[test]
 fn side_by_side_encoding_gives_the_tokens_of_one_batch_bit_for_bit() {

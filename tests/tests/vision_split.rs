@@ -10,8 +10,7 @@ use aeronav_core::encoders::VisionEncoder;
 use aeronav_core::image::ImageView;
 use aeronav_core::navigator::PipelineKind;
 use aeronav_core::navigator::{Action, Navigator, NavigatorOptions, Observation, Pose};
-use aeronav_core::tensor::Tensor;
-use aeronav_tests::{default_bundle, open_navigator, tiny_bundle, tiny_copy, view_at};
+use aeronav_tests::{default_bundle, f32_bits, open_navigator, tiny_bundle, tiny_copy, view_at};
 use serde_json::json;
 
 /// `src` in `into` with its manifest changed by `edit`: every other file a hard link (the default
@@ -32,11 +31,6 @@ fn linked_copy(src: &Path, into: &Path, edit: impl FnOnce(&mut serde_json::Value
     )
     .unwrap();
     into.to_path_buf()
-}
-
-fn f32_bits(t: &Tensor) -> (Vec<usize>, Vec<u32>) {
-    let data = t.as_f32().expect("f32 tokens");
-    (t.shape.clone(), data.iter().map(|v| v.to_bits()).collect())
 }
 
 /// Six images as one AerialVLA step sees them: views of different places, one of them not at the
