@@ -107,3 +107,17 @@ pub fn open_navigator(
     };
     std::sync::Arc::new(Navigator::open(bundle, options).unwrap())
 }
+
+/// The error `Navigator::open` gives for `pipeline` of `bundle`, with the default options; the
+/// test fails if the navigator opens.
+pub fn open_error(bundle: &Path, pipeline: aeronav_core::navigator::PipelineKind) -> String {
+    use aeronav_core::navigator::{Navigator, NavigatorOptions};
+    let options = NavigatorOptions {
+        pipeline: Some(pipeline),
+        ..NavigatorOptions::default()
+    };
+    match Navigator::open(bundle, options) {
+        Ok(_) => panic!("{}: the navigator opened", bundle.display()),
+        Err(e) => e.to_string(),
+    }
+}

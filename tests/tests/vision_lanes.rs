@@ -13,7 +13,7 @@ use aeronav_core::image::ImageView;
 use aeronav_core::navigator::{
     Action, Navigator, NavigatorOptions, Observation, PipelineKind, Pose,
 };
-use aeronav_tests::{default_bundle, f32_bits, tiny_bundle, tiny_copy, view_at};
+use aeronav_tests::{default_bundle, f32_bits, open_error, tiny_bundle, tiny_copy, view_at};
 use serde_json::json;
 
 #[test]
@@ -180,11 +180,7 @@ fn the_manifest_can_turn_side_by_side_off_and_refuses_a_value_that_is_not_true_o
     let bad = tiny_copy(tmp.path(), |m| {
         m["pipelines"]["citynav"]["side_by_side"] = json!("yes");
     });
-    let options = NavigatorOptions {
-        pipeline: Some(PipelineKind::CityNav),
-        ..NavigatorOptions::default()
-    };
-    let err = Navigator::open(&bad, options).err().unwrap().to_string();
+    let err = open_error(&bad, PipelineKind::CityNav);
     assert!(
         err.contains("`pipelines.citynav.side_by_side`") && err.contains("true or false"),
         "{err}"

@@ -9,8 +9,10 @@ use aeronav_core::bundle::{Bundle, LoadOptions};
 use aeronav_core::encoders::VisionEncoder;
 use aeronav_core::image::ImageView;
 use aeronav_core::navigator::PipelineKind;
-use aeronav_core::navigator::{Action, Navigator, NavigatorOptions, Observation, Pose};
-use aeronav_tests::{default_bundle, f32_bits, open_navigator, tiny_bundle, tiny_copy, view_at};
+use aeronav_core::navigator::{Action, Observation, Pose};
+use aeronav_tests::{
+    default_bundle, f32_bits, open_error, open_navigator, tiny_bundle, tiny_copy, view_at,
+};
 use serde_json::json;
 
 /// `src` in `into` with its manifest changed by `edit`: every other file a hard link (the default
@@ -195,11 +197,7 @@ fn a_map_vision_split_that_is_not_true_or_false_is_refused_naming_the_field() {
     let bundle = tiny_copy(tmp.path(), |m| {
         m["pipelines"]["aerialvla"]["map_vision_split"] = json!("yes");
     });
-    let options = NavigatorOptions {
-        pipeline: Some(PipelineKind::AerialVla),
-        ..Default::default()
-    };
-    let err = Navigator::open(&bundle, options).err().unwrap().to_string();
+    let err = open_error(&bundle, PipelineKind::AerialVla);
     assert!(
         err.contains("`pipelines.aerialvla.map_vision_split`") && err.contains("true or false"),
         "{err}"
