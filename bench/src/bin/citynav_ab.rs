@@ -72,8 +72,8 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let order = if k % 2 == 0 { [0, 1] } else { [1, 0] };
         for i in order {
             // Long enough for the other side's idle threads to stop spinning (ONNX Runtime's pool
-            // worker spins for about 55 ms after a run), so that neither side's episode starts
-            // with the other's spinning thread on the second core.
+            // worker spins for about 60 ms after a run, `bench/python/pool_spin.py`), so that
+            // neither side's episode starts with the other's spinning thread on the second core.
             std::thread::sleep(std::time::Duration::from_millis(150));
             let done = run_episode(&sides[i].1, &world, steps, None)?;
             per_side[i].push(figures(&done).ok_or("an episode with no step that ran the model")?);

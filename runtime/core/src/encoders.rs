@@ -30,8 +30,9 @@ pub struct VisionEncoder {
 
 /// How long the second lane's thread polls for its next images before it sleeps. A thread woken
 /// from sleep on a core that sat idle starts its image late, and the step waits for it
-/// (bench/README.md, "Session 25"). ONNX Runtime's pool worker spins for about 55 ms after each run
-/// on the same grounds; a CityNav step that runs side by side leaves that pool idle.
+/// (bench/README.md, "Session 25"). ONNX Runtime's pool worker spins for about 60 ms after each run
+/// on the same grounds (`bench/python/pool_spin.py`); a CityNav step that runs side by side leaves
+/// that pool idle.
 const LANE_SPIN: std::time::Duration = std::time::Duration::from_millis(30);
 
 /// The second core's lane of a side-by-side encoder: a thread of its own that runs single-threaded

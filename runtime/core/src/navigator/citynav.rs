@@ -41,9 +41,9 @@ pub(crate) struct Shared {
 
 /// The sessions a side-by-side CityNav step opens ([`crate::bundle::LoadOptions::lanes`]): the
 /// vision graph and the projector in two single-threaded lanes, one per image and core, and the
-/// other graphs single-threaded. A step then never runs a graph on the shared pool, whose worker
-/// keeps spinning on the second core for milliseconds after each run and would slow the lane
-/// that runs there.
+/// other graphs single-threaded. A step then never runs a graph on the shared pool: its worker
+/// keeps spinning on the second core for tens of milliseconds after each run
+/// (`bench/python/pool_spin.py`), which would slow the lane that runs there.
 pub(crate) const SIDE_BY_SIDE_LANES: [(&str, usize); 4] = [
     ("vision", 2),
     ("projector", 2),
