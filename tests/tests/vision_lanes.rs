@@ -158,7 +158,8 @@ fn citynav_decides_the_same_side_by_side_as_in_one_batch() {
 }
 
 #[test]
-fn the_manifest_can_turn_side_by_side_off_and_refuses_a_value_that_is_not_true_or_false() {
+fn the_manifest_or_a_set_thread_count_turns_side_by_side_off_and_a_value_not_true_or_false_is_refused(
+) {
     let tmp = tempfile::tempdir().unwrap();
     let off = tiny_copy(tmp.path(), |m| {
         m["pipelines"]["citynav"]["side_by_side"] = json!(false);
@@ -176,6 +177,17 @@ fn the_manifest_can_turn_side_by_side_off_and_refuses_a_value_that_is_not_true_o
             .len(),
         2
     );
+    // A caller that sets the thread count gets it, and one batch on those threads.
+    let options = NavigatorOptions {
+        pipeline: Some(PipelineKind::CityNav),
+        load: LoadOptions {
+            intra_threads: Some(1),
+            ..LoadOptions::default()
+        },
+        ..NavigatorOptions::default()
+    };
+    let set = Navigator::open(tiny_bundle(), options).unwrap();
+    assert_eq!(set.bundle().lanes("vision").unwrap().len(), 1);
     let tmp = tempfile::tempdir().unwrap();
     let bad = tiny_copy(tmp.path(), |m| {
         m["pipelines"]["citynav"]["side_by_side"] = json!("yes");

@@ -203,7 +203,8 @@ typedef struct aeronav_params {
      */
     const char *variants;
     /**
-     * ONNX Runtime intra-op threads for every graph; 0 keeps the bundle's setting. Negative is
+     * ONNX Runtime intra-op threads for every graph; 0 keeps the bundle's setting (with which
+     * CityNav encodes its two images side by side, one thread each). Negative is
      * AERONAV_ERR_INVALID_ARGUMENT.
      */
     int32_t intra_op_threads;

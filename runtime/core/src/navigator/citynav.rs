@@ -53,7 +53,8 @@ pub(crate) const SIDE_BY_SIDE_LANES: [(&str, usize); 4] = [
 
 /// Whether the landmark map and the view are encoded side by side, one per core
 /// (`pipelines.citynav.side_by_side`, default true, unless `chosen` says), or as one batch on
-/// the shared pool.
+/// the shared pool. A navigator whose caller sets the intra-op thread count
+/// (`LoadOptions::intra_threads`) runs the batch on those threads whatever this says.
 pub(crate) fn side_by_side(params: &serde_json::Value, chosen: Option<bool>) -> Result<bool> {
     if let Some(c) = chosen {
         return Ok(c);

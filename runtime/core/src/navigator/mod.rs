@@ -300,8 +300,10 @@ impl Navigator {
             }
             load.roles = Some(roles);
         }
+        // A caller that sets the thread count gets it: side by side takes one thread per image.
         if pipeline == PipelineKind::CityNav
             && load.lanes.is_empty()
+            && load.intra_threads.is_none()
             && citynav::side_by_side(&params, options.citynav_side_by_side)?
         {
             load.lanes = citynav::SIDE_BY_SIDE_LANES
