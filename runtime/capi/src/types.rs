@@ -62,7 +62,8 @@ pub struct aeronav_params {
     /// commas (e.g. "decoder=q4,vision=dinov2_vits14"; "decoder=base" is the role's own graph in
     /// the manifest's graphs); NULL or "" keeps the manifest's. Copied.
     pub variants: *const c_char,
-    /// ONNX Runtime intra-op threads for every graph; 0 keeps the bundle's setting. Negative is
+    /// ONNX Runtime intra-op threads for every graph; 0 keeps the bundle's setting (with which
+    /// CityNav encodes its two images side by side, one thread each). Negative is
     /// AERONAV_ERR_INVALID_ARGUMENT.
     pub intra_op_threads: i32,
     /// Whether the navigator may ask questions (true by default; set false when no one can answer).
