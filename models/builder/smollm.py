@@ -283,13 +283,28 @@ class AeronavQ41Linear:
             if attributes:
                 raise DecoderBuildError(f"{name}: operator attributes {sorted(attributes)} for a layer that is not Q4_1")
             return Fp32Linear(self.g)(x, name, weight)
+        return self.g.op(self.OPERATOR, [x, *self._blocks(name, weight, raw)], name=name, domain=self.DOMAIN,
+                         **attributes)
+
+    def _blocks(self, name: str, weight: np.ndarray, raw) -> list[str]:
+        """The layer's packed codes and scale_min initializers."""
         _, _, codes, d, m = checked_blocks(name, weight, raw)
         half = self.BLOCK // 2
         packed = (codes[..., :half] | (codes[..., half:] << 4)).astype(np.uint8)
         scale_min = np.stack([d, m], axis=-1).astype(np.float32)
-        return self.g.op(self.OPERATOR,
-                         [x, self.g.weight(name + ".codes", packed), self.g.weight(name + ".scale_min", scale_min)],
-                         name=name, domain=self.DOMAIN, **attributes)
+        return [self.g.weight(name + ".codes", packed), self.g.weight(name + ".scale_min", scale_min)]
+
+
+    def normed(self, x: str, skip: str, gamma: str, epsilon: float, name: str, weight: np.ndarray, raw,
+               **attributes) -> tuple[str, str]:
+        """The Q4_1 layer over rms_norm(x + skip) * gamma, with ``prologue="skip_rms_norm"``: the
+        norm of SkipSimplifiedLayerNormalization in the layer's node. Returns its products and the
+        sum x + skip."""
+        inputs = [x, *self._blocks(name, weight, raw), skip, gamma]
+        y, total = self.g.op(self.OPERATOR, inputs, name=name, domain=self.DOMAIN, outputs=2,
+                             out=[name + "_out", name + "_sum"], prologue="skip_rms_norm",
+                             epsilon=float(epsilon), **attributes)
+        return y, total
 
 
 def q8_1_round_trip(x: np.ndarray) -> np.ndarray:
@@ -381,7 +396,8 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
                   q4_accuracy_level: int | None = None,
                   attention: str = "fused", q4_kernel: str = "matmulnbits",
                   attention_op: str = "onnxruntime",
-                  swiglu_epilogue: bool = True, attention_rows: bool = True) -> tuple[onnx.ModelProto, LlamaConfig]:
+                  swiglu_epilogue: bool = True, attention_rows: bool = True,
+                  norm_prologue: bool = True) -> tuple[onnx.ModelProto, LlamaConfig]:
     """The decoder graph. ``attention="fused"`` runs each layer's rotary embedding, cache append and
     grouped-query attention as one com.microsoft ``GroupQueryAttention`` node; ``"ops"`` spells
     them out in standard ONNX operators (about 30 nodes a layer, whose per-node cost dominated
@@ -394,7 +410,11 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
     layers are one ``MatMulQ4_1`` with ``epilogue="swiglu"``, which gives silu(gate) * up itself:
     no split, activation and product nodes (three per layer, whose per-node cost on one token is
     about that of the layer's products). With ``attention_rows``, aeronav's attention operator takes
-    and gives token rows [B * S, ...], without the two reshapes a layer GroupQueryAttention needs."""
+    and gives token rows [B * S, ...], without the two reshapes a layer GroupQueryAttention needs.
+    With aeronav's 4-bit operator and ``norm_prologue`` (fused only), the residual sum and RMS norm
+    before each layer's qkv and gate/up products (all but the first layer's input norm and the
+    final norm) are that product's ``prologue="skip_rms_norm"``, not a
+    SkipSimplifiedLayerNormalization node of their own: the same bits, two nodes a layer fewer."""
     if q4_kernel not in Q4_KERNELS:
         raise DecoderBuildError(f"q4_kernel {q4_kernel!r}: expected one of {Q4_KERNELS}")
     if attention not in ATTENTION_KINDS:
@@ -563,12 +583,28 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
             per_token = g.op("Concat", [batch_seq, g.const([-1])], name="per_token_shape", axis=0)
         x = rms_norm(rows, layer_names(0)["attn_norm"], "layers.0.input_norm")
         delta = None
+        prologue = norm_prologue and isinstance(linear, AeronavQ41Linear)
+
+        def normed_linear(hidden: str, delta: str, weight_name: str, norm_name: str, name: str, parts,
+                          **attributes) -> tuple[str, str]:
+            """skip_norm, then stacked_linear over the normed rows: one node where the prologue can
+            take the norm. Returns the products and the residual sum."""
+            raws = [raw for _, raw in parts]
+            if prologue and all(raw is not None for raw in raws):
+                weight = np.concatenate([w for w, _ in parts], axis=0)
+                raw = tuple(np.concatenate([r[j] for r in raws], axis=0) for j in range(3))
+                return linear.normed(hidden, delta, g.weight(weight_name, weights[weight_name]), c.rms_eps,
+                                     name, weight, raw, **attributes)
+            x, total = skip_norm(hidden, delta, weight_name, norm_name)
+            return stacked_linear(linear, x, name, parts, **attributes), total
+
         for i in range(c.layers):
             n = layer_names(i)
             p = f"layers.{i}."
-            if delta is not None:
-                x, rows = skip_norm(rows, delta, n["attn_norm"], p + "input_norm")
-            qkv = stacked_linear(linear, x, p + "qkv_proj", qkv_weights(n))
+            if delta is None:
+                qkv = stacked_linear(linear, x, p + "qkv_proj", qkv_weights(n))
+            else:
+                qkv, rows = normed_linear(rows, delta, n["attn_norm"], p + "input_norm", p + "qkv_proj", qkv_weights(n))
             # aeronav's operator takes the token rows as they are; GroupQueryAttention wants [B, S, ...].
             tokens = qkv if rows_attention else g.op("Reshape", [qkv, per_token], name=p + "qkv_tokens")
             inputs = [tokens, "", "",
@@ -587,12 +623,13 @@ def build_decoder(reader: gguf.GGUFReader, quantised: bool = False, q4_zero_poin
                                      do_rotary=1, rotary_interleaved=0)
                 context = g.op("Reshape", [context, g.const([-1, c.width])], name=p + "context_rows")
             attn = linear(context, p + "o_proj", weights[n["attn_output"]], raw_of(n["attn_output"]))
-            x, rows = skip_norm(rows, attn, n["ffn_norm"], p + "post_attention_norm")
             gate_up = [(weights[n["ffn_gate"]], raw_of(n["ffn_gate"])), (weights[n["ffn_up"]], raw_of(n["ffn_up"]))]
             if swiglu_epilogue and isinstance(linear, AeronavQ41Linear) and all(raw is not None for _, raw in gate_up):
-                gated = stacked_linear(linear, x, p + "gate_up_proj", gate_up, epilogue="swiglu")
+                gated, rows = normed_linear(rows, attn, n["ffn_norm"], p + "post_attention_norm", p + "gate_up_proj",
+                                            gate_up, epilogue="swiglu")
                 delta = linear(gated, p + "down_proj", weights[n["ffn_down"]], raw_of(n["ffn_down"]))
             else:
+                x, rows = skip_norm(rows, attn, n["ffn_norm"], p + "post_attention_norm")
                 gate, up = g.op("Split", [stacked_linear(linear, x, p + "gate_up_proj", gate_up),
                                           g.const([c.ffn, c.ffn])], name=p + "gate_up_split", outputs=2, axis=-1)
                 delta = gated_down(gate, up, n, p)

@@ -9,7 +9,7 @@ use aeronav_core::bundle::{Bundle, LoadOptions, LoadedBundle};
 use aeronav_core::graph_cache::GraphCache;
 use aeronav_core::npy::read_npy;
 use aeronav_core::tensor::Tensor;
-use aeronav_tests::run_python;
+use aeronav_tests::{f32_bits, run_python};
 
 /// A fresh one-layer bundle from `gguf_operators.py`, in a temporary directory.
 fn probe_bundle() -> tempfile::TempDir {
@@ -97,6 +97,67 @@ fn the_operators_compute_their_blocks_and_name_the_input_that_does_not_fit() {
         message.contains("MatMulQ4_1")
             && message.contains("`codes` has 79 rows")
             && message.contains("an even number of rows"),
+        "{message}"
+    );
+}
+
+/// The outputs of `variant` for 64 seeded rows of K = 96 at once and for each of the first 8
+/// alone: many rows, so that a sum of squares rounded in another order changes some of them.
+fn outputs(dir: &Path, variant: &str) -> Vec<Tensor> {
+    let (rows, k) = (64, 96);
+    let mut state = 0x9e37_79b9u32;
+    let x: Vec<f32> = (0..rows * k)
+        .map(|i| {
+            state ^= state << 13;
+            state ^= state >> 17;
+            state ^= state << 5;
+            let unit = (state >> 8) as f32 / (1 << 24) as f32 - 0.5;
+            unit * (1.0 + (i / k) as f32 * 0.37)
+        })
+        .collect();
+    let layer = load(dir, Some(variant));
+    let layer = layer.graph("projector").unwrap();
+    std::iter::once((0, rows))
+        .chain((0..8).map(|r| (r, 1)))
+        .map(|(first, count)| {
+            let input = Tensor::f32([1, count, k], x[first * k..][..count * k].to_vec());
+            let mut out = layer.run(&[("features", &input)]).unwrap();
+            out.remove("embeddings").unwrap()
+        })
+        .collect()
+}
+
+/// `MatMulQ4_1`'s "skip_rms_norm" prologue gives the bits of ONNX Runtime's
+/// SkipSimplifiedLayerNormalization node before the layer, for its products and its sum, with
+/// both kinds of activations, for a prompt's rows and one token's; and it names a `gamma` that
+/// does not fit and a prologue it does not know.
+#[test]
+fn the_norm_prologue_gives_the_bits_of_onnx_runtimes_node() {
+    let dir = probe_bundle();
+    for (reference, prologue) in [
+        ("norm_reference", "norm_prologue"),
+        ("norm_reference_q8_1", "norm_prologue_q8_1"),
+        ("norm_reference_no_sum", "norm_prologue_no_sum"),
+    ] {
+        let (want, got) = (
+            outputs(dir.path(), reference),
+            outputs(dir.path(), prologue),
+        );
+        for (w, g) in want.iter().zip(&got) {
+            assert_eq!(w.shape[2], 40, "{reference}");
+            assert_eq!(f32_bits(g), f32_bits(w), "{prologue} against {reference}");
+        }
+    }
+    let message = run_error(dir.path(), "bad_gamma");
+    assert!(
+        message.contains("MatMulQ4_1") && message.contains("`gamma` is [95]: expected f32 [96]"),
+        "{message}"
+    );
+    let message = load_error(dir.path(), "bad_prologue");
+    assert!(
+        message.contains("MatMulQ4_1")
+            && message.contains("`prologue` is \"layer_norm\"")
+            && message.contains("\"skip_rms_norm\""),
         "{message}"
     );
 }

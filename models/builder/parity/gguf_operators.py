@@ -18,6 +18,15 @@ in and one out (``projector``: features [1, rows, 96] -> embeddings [1, rows, 40
   ``swiglu_q8_1``: the same with ``activations="q8_1"``; ``bad_epilogue``: an epilogue the operator
   must refuse by name; ``swiglu_odd_rows``: the swiglu node over 79 rows, which it must refuse when
   it runs;
+- its variants ``norm_reference`` and ``norm_prologue``: ONNX Runtime's
+  com.microsoft.SkipSimplifiedLayerNormalization of the rows and a skip (the rows times a seeded
+  vector) before the ``MatMulQ4_1`` node, and the same node with ``prologue="skip_rms_norm"``
+  instead; each adds to the products a second layer's over the norm's sum, so that both of the
+  prologue's outputs are compared. ``norm_reference_q8_1`` and ``norm_prologue_q8_1`` are the
+  same with ``activations="q8_1"``; ``norm_prologue_no_sum`` and ``norm_reference_no_sum`` have the
+  products alone (the prologue's node without its ``sum`` output). ``bad_gamma``: the prologue
+  with a ``gamma`` one value short, which the operator must refuse by name when it runs;
+  ``bad_prologue``: a prologue it must refuse by name when the graph loads;
 - ``x.npy`` (3 rows), ``y.npy``, ``y_q8_1.npy`` and ``y_q8_0.npy``: the products computed in
   float64 from the blocks' definitions w = d * q + m and w = d * q (for ``q8_1``, of the rows as
   ``smollm.q8_1_round_trip`` rounds them), stored as float32; ``y_swiglu.npy`` and
@@ -53,6 +62,42 @@ def layer_graph(operator: str, codes: np.ndarray, scales: np.ndarray, activation
          name="block_linear", domain=AeronavQ41Linear.DOMAIN, out="embeddings", **attributes)
     g.outputs.append(onnx.helper.make_tensor_value_info("embeddings", onnx.TensorProto.FLOAT, [1, "rows", N]))
     return g.model(extra_opsets={AeronavQ41Linear.DOMAIN: 1}, doc=f"aeronav {operator} probe")
+
+
+EPSILON = 1e-5
+
+
+def norm_graph(codes: np.ndarray, scales: np.ndarray, scale: np.ndarray, gamma: np.ndarray, activations: str | None,
+               prologue: str | None, with_sum: bool = True) -> onnx.ModelProto:
+    """The layer over rms_norm(features + skip) * gamma, with skip = features * scale: through
+    SkipSimplifiedLayerNormalization (``prologue=None``) or the operator's ``prologue``. With
+    ``with_sum`` a second layer's products over the sum are added to the output."""
+    g = GraphBuilder("normed_block_linear")
+    g.input("features", "float32", [1, "rows", K])
+    attributes = {} if activations is None else {"activations": activations}
+    skip = g.op("Mul", ["features", g.weight("skip_scale", scale)], name="skip")
+    gamma_name = g.weight("gamma", gamma)
+    layer = [g.weight("codes", codes), g.weight("scales", scales)]
+    if prologue is None:
+        normed, _, _, total = g.op("SkipSimplifiedLayerNormalization", ["features", skip, gamma_name],
+                                   name="norm", domain="com.microsoft", outputs=4,
+                                   out=["normed", "", "", "sum"], epsilon=EPSILON)
+        y = g.op(AeronavQ41Linear.OPERATOR, [normed, *layer], name="block_linear", domain=AeronavQ41Linear.DOMAIN,
+                 **attributes)
+    elif with_sum:
+        y, total = g.op(AeronavQ41Linear.OPERATOR, ["features", *layer, skip, gamma_name], name="block_linear",
+                        domain=AeronavQ41Linear.DOMAIN, outputs=2, out=["y", "sum"], prologue=prologue,
+                        epsilon=EPSILON, **attributes)
+    else:
+        y = g.op(AeronavQ41Linear.OPERATOR, ["features", *layer, skip, gamma_name], name="block_linear",
+                 domain=AeronavQ41Linear.DOMAIN, prologue=prologue, epsilon=EPSILON, **attributes)
+    if with_sum:
+        of_sum = g.op(AeronavQ41Linear.OPERATOR, [total, *layer], name="sum_linear", domain=AeronavQ41Linear.DOMAIN)
+        g.op("Add", [y, of_sum], name="both", out="embeddings")
+    else:
+        g.op("Identity", [y], name="products", out="embeddings")
+    g.outputs.append(onnx.helper.make_tensor_value_info("embeddings", onnx.TensorProto.FLOAT, [1, "rows", N]))
+    return g.model(extra_opsets={AeronavQ41Linear.DOMAIN: 1, "com.microsoft": 1}, doc="aeronav MatMulQ4_1 prologue probe")
 
 
 def main() -> int:
@@ -106,6 +151,20 @@ def main() -> int:
     ]:
         model = layer_graph(operator, c, np.ascontiguousarray(sm), activations, epilogue)
         path = out / f"block_linear{'_' + variant if variant else ''}.onnx"
+        onnx.save(model, path)
+        mf.add_graph(manifest, "projector", path, [value_info_spec(v) for v in model.graph.input],
+                     [value_info_spec(v) for v in model.graph.output], variant=variant, check_graph=False)
+    skip_scale = rng.uniform(-1.5, 1.5, size=K).astype(np.float32)
+    gamma = rng.uniform(0.2, 3.0, size=K).astype(np.float32)
+    for variant, activations, prologue, g, with_sum in [
+        ("norm_reference", None, None, gamma, True), ("norm_prologue", None, "skip_rms_norm", gamma, True),
+        ("norm_reference_q8_1", "q8_1", None, gamma, True), ("norm_prologue_q8_1", "q8_1", "skip_rms_norm", gamma, True),
+        ("norm_reference_no_sum", None, None, gamma, False),
+        ("norm_prologue_no_sum", None, "skip_rms_norm", gamma, False),
+        ("bad_gamma", None, "skip_rms_norm", gamma[1:], True), ("bad_prologue", None, "layer_norm", gamma, True),
+    ]:
+        model = norm_graph(codes, scale_min, skip_scale, g, activations, prologue, with_sum)
+        path = out / f"block_linear_{variant}.onnx"
         onnx.save(model, path)
         mf.add_graph(manifest, "projector", path, [value_info_spec(v) for v in model.graph.input],
                      [value_info_spec(v) for v in model.graph.output], variant=variant, check_graph=False)

@@ -170,11 +170,18 @@ impl Operator for BlockMatMul {
             OperatorInput::required(TensorElementType::Float32),
             OperatorInput::required(self.0.code_type()),
             OperatorInput::required(TensorElementType::Float32),
+            // `skip` and `gamma`, for the "skip_rms_norm" prologue only.
+            OperatorInput::optional(TensorElementType::Float32),
+            OperatorInput::optional(TensorElementType::Float32),
         ]
     }
 
     fn outputs(&self) -> impl IntoIterator<Item = OperatorOutput> {
-        [OperatorOutput::required(TensorElementType::Float32)]
+        [
+            OperatorOutput::required(TensorElementType::Float32),
+            // `sum`, x + skip, for the "skip_rms_norm" prologue only.
+            OperatorOutput::optional(TensorElementType::Float32),
+        ]
     }
 
     fn create_kernel<'attr>(&self, ctx: &KernelContext<'attr>) -> ort::Result<Self::Kernel<'attr>> {
@@ -184,24 +191,33 @@ impl Operator for BlockMatMul {
         let activations = Activations::parse(format, value.as_deref()).map_err(error)?;
         let value = ctx.get::<String>("epilogue");
         let epilogue = Epilogue::parse(format, value.as_deref()).map_err(error)?;
-        Ok(Box::new(move |ctx: &ComputeContext| {
-            compute(ctx, format, activations, epilogue)
-        }))
+        let value = ctx.get::<String>("prologue");
+        let prologue =
+            Prologue::parse(format, value.as_deref(), ctx.get::<f32>("epsilon")).map_err(error)?;
+        let layer = Layer {
+            format,
+            activations,
+            epilogue,
+            prologue,
+        };
+        Ok(Box::new(move |ctx: &ComputeContext| compute(ctx, layer)))
     }
+}
+
+/// One node's operator and attributes.
+#[derive(Debug, Clone, Copy)]
+struct Layer {
+    format: Format,
+    activations: Activations,
+    epilogue: Epilogue,
+    prologue: Prologue,
 }
 
 /// The kernel's entry: a panic (a bug here) becomes the node's error instead of unwinding into
 /// ONNX Runtime, which would abort the process.
-fn compute(
-    ctx: &ComputeContext,
-    format: Format,
-    activations: Activations,
-    epilogue: Epilogue,
-) -> ort::Result<()> {
-    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        compute_checked(ctx, format, activations, epilogue)
-    }))
-    .unwrap_or_else(|_| Err(panicked(format)))
+fn compute(ctx: &ComputeContext, layer: Layer) -> ort::Result<()> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| compute_checked(ctx, layer)))
+        .unwrap_or_else(|_| Err(panicked(layer.format)))
 }
 
 fn panicked(format: Format) -> ort::Error {
@@ -211,12 +227,13 @@ fn panicked(format: Format) -> ort::Error {
     ))
 }
 
-fn compute_checked(
-    ctx: &ComputeContext,
-    format: Format,
-    activations: Activations,
-    epilogue: Epilogue,
-) -> ort::Result<()> {
+fn compute_checked(ctx: &ComputeContext, layer: Layer) -> ort::Result<()> {
+    let Layer {
+        format,
+        activations,
+        epilogue,
+        prologue,
+    } = layer;
     let op = format.operator();
     let input = |i: usize, name: &str| {
         ctx.input(i)?
@@ -253,6 +270,15 @@ fn compute_checked(
     if shape.m == 0 {
         return Ok(()); // no rows, an empty output
     }
+    let normed;
+    let x = match prologue {
+        Prologue::None => x,
+        Prologue::SkipRmsNorm { epsilon } => {
+            normed = skip_rms_norm(ctx, x_shape, x, epsilon)
+                .map_err(|m| ort::Error::new(format!("{DOMAIN}.{op}: {m}")))?;
+            &normed.0[..]
+        }
+    };
     let weights = Weights {
         format,
         codes,
@@ -297,6 +323,143 @@ fn compute_checked(
     match failed.into_inner() {
         true => Err(panicked(format)),
         false => Ok(()),
+    }
+}
+
+/// What `MatMulQ4_1` does to `x` before its products: the `prologue` attribute.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Prologue {
+    /// `x` as it is (the attribute absent, or `"none"`).
+    None,
+    /// `"skip_rms_norm"`, with inputs 3 `skip` (the shape of `x`) and 4 `gamma` f32 `[K]` and the
+    /// float attribute `epsilon`: the products take each row's `s / √(mean(s²) + ε) · γ`, with
+    /// `s = x + skip`, and the optional output 1 `sum` is `s`. That is
+    /// `com.microsoft.SkipSimplifiedLayerNormalization` with its outputs 0 and 3, computed in its
+    /// order (`skip_rms_norm_row`), so a decoder layer's pre-norm takes no node of its own: on one
+    /// token that node cost about 13 µs, for 576 floats.
+    SkipRmsNorm { epsilon: f32 },
+}
+
+impl Prologue {
+    /// The attribute's value, as a graph names it.
+    pub const fn attribute(self) -> &'static str {
+        match self {
+            Prologue::None => "none",
+            Prologue::SkipRmsNorm { .. } => "skip_rms_norm",
+        }
+    }
+
+    fn parse(
+        format: Format,
+        value: Option<&str>,
+        epsilon: Option<f32>,
+    ) -> Result<Prologue, String> {
+        match (format, value) {
+            (_, None | Some("none")) => Ok(Prologue::None),
+            (Format::Q4_1, Some("skip_rms_norm")) => match epsilon {
+                Some(epsilon) if epsilon >= 0.0 => Ok(Prologue::SkipRmsNorm { epsilon }),
+                Some(epsilon) => Err(format!(
+                    "attribute `epsilon` is {epsilon}: the \"skip_rms_norm\" prologue takes a \
+                     value of 0 or more"
+                )),
+                None => {
+                    Err("the \"skip_rms_norm\" prologue needs the float attribute `epsilon`".into())
+                }
+            },
+            (Format::Q8_0, Some(v)) => Err(format!(
+                "attribute `prologue` is {v:?}: this operator takes only \"none\" (or no attribute)"
+            )),
+            (Format::Q4_1, Some(v)) => Err(format!(
+                "attribute `prologue` is {v:?}: expected \"none\" or \"skip_rms_norm\""
+            )),
+        }
+    }
+}
+
+/// The normalised rows a prologue gives the products, in a buffer that goes back to the calling
+/// thread's `NORMED` when they are done (a prompt's rows are megabytes).
+struct Normed(Vec<f32>);
+
+impl Drop for Normed {
+    fn drop(&mut self) {
+        NORMED.set(std::mem::take(&mut self.0));
+    }
+}
+
+thread_local! {
+    static NORMED: std::cell::Cell<Vec<f32>> = const { std::cell::Cell::new(Vec::new()) };
+}
+
+/// The "skip_rms_norm" prologue of the node in `ctx` over `x`: writes output 1 `sum` where the
+/// node has it, and returns the normalised rows.
+fn skip_rms_norm(
+    ctx: &ComputeContext,
+    x_shape: &[i64],
+    x: &[f32],
+    epsilon: f32,
+) -> Result<Normed, String> {
+    let text = |e: ort::Error| e.to_string();
+    let (Some(skip_value), Some(gamma_value)) =
+        (ctx.input(3).map_err(text)?, ctx.input(4).map_err(text)?)
+    else {
+        return Err(
+            "the \"skip_rms_norm\" prologue needs inputs 3 `skip` and 4 `gamma`".to_string(),
+        );
+    };
+    let (skip_shape, skip) = skip_value.try_extract_tensor::<f32>().map_err(text)?;
+    let (gamma_shape, gamma) = gamma_value.try_extract_tensor::<f32>().map_err(text)?;
+    if &skip_shape[..] != x_shape {
+        return Err(format!(
+            "`skip` is {skip_shape:?}: expected the shape of `x`, {x_shape:?}"
+        ));
+    }
+    let k = *x_shape.last().expect("x has a last axis (checked)");
+    if gamma_shape[..] != [k] {
+        return Err(format!("`gamma` is {gamma_shape:?}: expected f32 [{k}]"));
+    }
+    let k = k as usize;
+    let mut normed = Normed(NORMED.take());
+    normed.0.resize(x.len(), 0.0);
+    let mut sum_value = match ctx.num_outputs().map_err(text)? {
+        0 | 1 => None,
+        _ => ctx.output(1, x_shape.to_vec()).map_err(text)?,
+    };
+    let mut sum = match sum_value.as_mut() {
+        Some(value) => Some(value.try_extract_tensor_mut::<f32>().map_err(text)?.1),
+        None => None,
+    };
+    for (r, out) in normed.0.chunks_exact_mut(k).enumerate() {
+        let rows = r * k..(r + 1) * k;
+        let sum_row = sum.as_deref_mut().map(|s| &mut s[rows.clone()]);
+        skip_rms_norm_row(&x[rows.clone()], &skip[rows], gamma, epsilon, out, sum_row);
+    }
+    Ok(normed)
+}
+
+/// One row of the prologue, in the order of ONNX Runtime's f32 kernel for
+/// SkipSimplifiedLayerNormalization, so that the two give the same bits: the squares summed one
+/// after another from the first, separately rounded products and sums; `√(Σ / K + ε)`; then each
+/// `s / rms · γ`, dividing first.
+fn skip_rms_norm_row(
+    x: &[f32],
+    skip: &[f32],
+    gamma: &[f32],
+    epsilon: f32,
+    out: &mut [f32],
+    sum: Option<&mut [f32]>,
+) {
+    let mut squares = 0.0f32;
+    for ((o, &a), &b) in out.iter_mut().zip(x).zip(skip) {
+        let s = a + b;
+        *o = s;
+        squares += s * s;
+    }
+    if let Some(sum) = sum {
+        sum.copy_from_slice(out);
+    }
+    let rms = (squares / x.len() as f32 + epsilon).sqrt();
+    for (o, &g) in out.iter_mut().zip(gamma) {
+        *o = *o / rms * g;
     }
 }
 
