@@ -13,6 +13,9 @@ the builder's own `smollm.build_decoder` from the set-up's SmolLM2 GGUF:
 - `--twin unfused`: `q4_aeronav_unfused` and `q4_aeronav_q8_unfused`, whose feed-forwards split
   the gate-up product and apply SiLU and the product in nodes of their own instead of the
   operator's `epilogue="swiglu"` (`swiglu_epilogue=False`).
+- `--twin unnormed`: `q4_aeronav_unnormed` and `q4_aeronav_q8_unnormed`, whose residual sums and
+  RMS norms before the qkv and gate-up products are com.microsoft.SkipSimplifiedLayerNormalization
+  nodes of their own instead of the operator's `prologue="skip_rms_norm"` (`norm_prologue=False`).
 The same graphs otherwise, and the same weights (the twins share the bundle's data file's bytes).
 """
 
@@ -33,7 +36,7 @@ def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--bundle", type=Path, default=Path("models/default"))
     parser.add_argument("--out", type=Path, required=True)
-    parser.add_argument("--twin", choices=["gqa", "unfused", "reshaped"], default="gqa")
+    parser.add_argument("--twin", choices=["gqa", "unfused", "reshaped", "unnormed"], default="gqa")
     args = parser.parse_args()
     import gguf
     import onnx
@@ -56,7 +59,8 @@ def main() -> int:
     twin = args.twin
     kernels = {"gqa": {"attention_op": "onnxruntime"},
                "unfused": {"attention_op": "aeronav", "swiglu_epilogue": False},
-               "reshaped": {"attention_op": "aeronav", "attention_rows": False}}
+               "reshaped": {"attention_op": "aeronav", "attention_rows": False},
+               "unnormed": {"attention_op": "aeronav", "norm_prologue": False}}
     model, _ = smollm.build_decoder(gguf.GGUFReader(str(gguf_path)), quantised=True, attention="fused",
                                     q4_kernel="aeronav", **kernels[twin])
     smollm.save_with_external_data(model, args.out / f"decoder_q4_aeronav_{twin}.onnx", f"decoder_q4_aeronav_{twin}.onnx.data")

@@ -4,7 +4,11 @@
 //! per token with its quartiles and median prefill, over the rounds after two warm-up rounds, and
 //! which variants generated the same tokens.
 //!
-//! `cargo run --release -p aeronav-bench --bin decoder_ab -- --variants A,B[,…] [--bundle models/default] [--rounds 24] [--tokens 60] [--threads N]`
+//! `cargo run --release -p aeronav-bench --bin decoder_ab -- --variants A,B[,…] [--bundle models/default] [--rounds 24] [--tokens 60] [--threads N] [--prompt TEXT]`
+//!
+//! It also prints each variant's decode time per token over the first's, paired by round.
+//! `--prompt` replaces the user's message (`--prompt question` takes the benchmark's question
+//! prompt, `aeronav_bench::graphs::question_prompt`, about 130 tokens in the chat template).
 //!
 //! `bench/python/attention_variants.py` makes a bundle whose variants differ only in the attention
 //! kernel.
@@ -31,8 +35,9 @@ fn main() {
         60usize,
         None,
     );
+    let mut prompt = PROMPT.to_string();
     let args: Vec<String> = std::env::args().skip(1).collect();
-    let usage = "usage: decoder_ab --variants A,B[,…] [--bundle DIR] [--rounds N] [--tokens N] [--threads N]";
+    let usage = "usage: decoder_ab --variants A,B[,…] [--bundle DIR] [--rounds N] [--tokens N] [--threads N] [--prompt TEXT|question]";
     let mut i = 0;
     while i < args.len() {
         let value = args
@@ -50,6 +55,7 @@ fn main() {
             "--rounds" => rounds = number() + WARM_UP,
             "--tokens" => tokens = number(),
             "--threads" => threads = Some(number()),
+            "--prompt" => prompt = value.clone(),
             other => panic!("unknown argument `{other}`; {usage}"),
         }
         i += 2;
@@ -71,9 +77,17 @@ fn main() {
             (generator, loaded)
         })
         .collect();
+    if prompt == "question" {
+        // The benchmark's default episode (world 2000, its first), as `aeronav bench` asks it.
+        let instruction = aeronav_bench::drive::BenchWorld::new(2000, 0)
+            .unwrap_or_else(|e| panic!("the benchmark's episode: {e}"))
+            .episode
+            .instruction;
+        prompt = aeronav_bench::graphs::question_prompt(&opened[0].1.bundle, &instruction);
+    }
     let prompt = opened[0]
         .0
-        .chat_prompt(&[ChatMessage::new("user", PROMPT)])
+        .chat_prompt(&[ChatMessage::new("user", &prompt)])
         .expect("chat prompt");
     let params = GenerateParams {
         max_tokens: tokens,
@@ -111,6 +125,22 @@ fn main() {
             "{v}: decode {median:.3} ms/token (quartiles {low:.3} – {high:.3}), prefill {prefill_median:.1} ms, {} tokens",
             generated[k].len()
         );
+    }
+    // Each round's ratio to the first variant's, the variants' rounds being next to each other in
+    // time: the machine's drift between rounds falls out.
+    for k in 1..decode.len() {
+        let ratios: Vec<f64> = decode[k]
+            .iter()
+            .zip(&decode[0])
+            .map(|(b, a)| b / a)
+            .collect();
+        if !ratios.is_empty() {
+            let (low, median, high) = quartiles(ratios);
+            println!(
+                "{} / {}: decode time per token, paired by round: median {median:.3} (quartiles {low:.3} – {high:.3})",
+                variants[k], variants[0]
+            );
+        }
     }
     for a in 0..variants.len() {
         for b in a + 1..variants.len() {
