@@ -294,7 +294,6 @@ class AeronavQ41Linear:
         scale_min = np.stack([d, m], axis=-1).astype(np.float32)
         return [self.g.weight(name + ".codes", packed), self.g.weight(name + ".scale_min", scale_min)]
 
-
     def normed(self, x: str, skip: str, gamma: str, epsilon: float, name: str, weight: np.ndarray, raw,
                **attributes) -> tuple[str, str]:
         """The Q4_1 layer over rms_norm(x + skip) * gamma, with ``prologue="skip_rms_norm"``: the

@@ -336,19 +336,12 @@ pub enum Prologue {
     /// `s = x + skip`, and the optional output 1 `sum` is `s`. That is
     /// `com.microsoft.SkipSimplifiedLayerNormalization` with its outputs 0 and 3, computed in its
     /// order (`skip_rms_norm_row`), so a decoder layer's pre-norm takes no node of its own: on one
-    /// token that node cost about 13 µs, for 576 floats.
+    /// token the cost of running that node at all was most of its time (bench/README.md,
+    /// "Session 26").
     SkipRmsNorm { epsilon: f32 },
 }
 
 impl Prologue {
-    /// The attribute's value, as a graph names it.
-    pub const fn attribute(self) -> &'static str {
-        match self {
-            Prologue::None => "none",
-            Prologue::SkipRmsNorm { .. } => "skip_rms_norm",
-        }
-    }
-
     fn parse(
         format: Format,
         value: Option<&str>,
