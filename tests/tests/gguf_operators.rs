@@ -130,7 +130,7 @@ fn outputs(dir: &Path, variant: &str) -> Vec<Tensor> {
 /// `MatMulQ4_1`'s "skip_rms_norm" prologue gives the bits of ONNX Runtime's
 /// SkipSimplifiedLayerNormalization node before the layer, for its products and its sum, with
 /// both kinds of activations, for a prompt's rows and one token's; and it names a `gamma` that
-/// does not fit and a prologue it does not know.
+/// does not fit, a prologue it does not know and the prologue's inputs given without it.
 #[test]
 fn the_norm_prologue_gives_the_bits_of_onnx_runtimes_node() {
     let dir = probe_bundle();
@@ -158,6 +158,13 @@ fn the_norm_prologue_gives_the_bits_of_onnx_runtimes_node() {
         message.contains("MatMulQ4_1")
             && message.contains("`prologue` is \"layer_norm\"")
             && message.contains("\"skip_rms_norm\""),
+        "{message}"
+    );
+    let message = load_error(dir.path(), "stray_skip");
+    assert!(
+        message.contains("MatMulQ4_1")
+            && message.contains("the node has 5 inputs and 2 outputs")
+            && message.contains("no `prologue` attribute"),
         "{message}"
     );
 }

@@ -26,7 +26,9 @@ in and one out (``projector``: features [1, rows, 96] -> embeddings [1, rows, 40
   same with ``activations="q8_1"``; ``norm_prologue_no_sum`` and ``norm_reference_no_sum`` have the
   products alone (the prologue's node without its ``sum`` output). ``bad_gamma``: the prologue
   with a ``gamma`` one value short, which the operator must refuse by name when it runs;
-  ``bad_prologue``: a prologue it must refuse by name when the graph loads;
+  ``bad_prologue``: a prologue it must refuse by name when the graph loads; ``stray_skip``: the
+  prologue's node without its ``prologue`` attribute, whose ``skip``, ``gamma`` and ``sum`` it must
+  refuse when the graph loads;
 - ``x.npy`` (3 rows), ``y.npy``, ``y_q8_1.npy`` and ``y_q8_0.npy``: the products computed in
   float64 from the blocks' definitions w = d * q + m and w = d * q (for ``q8_1``, of the rows as
   ``smollm.q8_1_round_trip`` rounds them), stored as float32; ``y_swiglu.npy`` and
@@ -70,8 +72,9 @@ EPSILON = 1e-5
 def norm_graph(codes: np.ndarray, scales: np.ndarray, scale: np.ndarray, gamma: np.ndarray, activations: str | None,
                prologue: str | None, with_sum: bool = True) -> onnx.ModelProto:
     """The layer over rms_norm(features + skip) * gamma, with skip = features * scale: through
-    SkipSimplifiedLayerNormalization (``prologue=None``) or the operator's ``prologue``. With
-    ``with_sum`` a second layer's products over the sum are added to the output."""
+    SkipSimplifiedLayerNormalization (``prologue=None``) or the operator's ``prologue`` (``"none"``:
+    the prologue's inputs and output without the attribute). With ``with_sum`` a second layer's
+    products over the sum are added to the output."""
     g = GraphBuilder("normed_block_linear")
     g.input("features", "float32", [1, "rows", K])
     attributes = {} if activations is None else {"activations": activations}
@@ -85,9 +88,10 @@ def norm_graph(codes: np.ndarray, scales: np.ndarray, scale: np.ndarray, gamma: 
         y = g.op(AeronavQ41Linear.OPERATOR, [normed, *layer], name="block_linear", domain=AeronavQ41Linear.DOMAIN,
                  **attributes)
     elif with_sum:
+        if prologue != "none":
+            attributes.update(prologue=prologue, epsilon=EPSILON)
         y, total = g.op(AeronavQ41Linear.OPERATOR, ["features", *layer, skip, gamma_name], name="block_linear",
-                        domain=AeronavQ41Linear.DOMAIN, outputs=2, out=["y", "sum"], prologue=prologue,
-                        epsilon=EPSILON, **attributes)
+                        domain=AeronavQ41Linear.DOMAIN, outputs=2, out=["y", "sum"], **attributes)
     else:
         y = g.op(AeronavQ41Linear.OPERATOR, ["features", *layer, skip, gamma_name], name="block_linear",
                  domain=AeronavQ41Linear.DOMAIN, prologue=prologue, epsilon=EPSILON, **attributes)
@@ -162,6 +166,7 @@ def main() -> int:
         ("norm_reference_no_sum", None, None, gamma, False),
         ("norm_prologue_no_sum", None, "skip_rms_norm", gamma, False),
         ("bad_gamma", None, "skip_rms_norm", gamma[1:], True), ("bad_prologue", None, "layer_norm", gamma, True),
+        ("stray_skip", None, "none", gamma, True),
     ]:
         model = norm_graph(codes, scale_min, skip_scale, g, activations, prologue, with_sum)
         path = out / f"block_linear_{variant}.onnx"

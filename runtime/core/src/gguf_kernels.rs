@@ -194,6 +194,8 @@ impl Operator for BlockMatMul {
         let value = ctx.get::<String>("prologue");
         let prologue =
             Prologue::parse(format, value.as_deref(), ctx.get::<f32>("epsilon")).map_err(error)?;
+        let (inputs, outputs) = (ctx.inputs()?.len(), ctx.outputs()?.len());
+        prologue.check_arity(inputs, outputs).map_err(error)?;
         let layer = Layer {
             format,
             activations,
@@ -342,6 +344,24 @@ pub enum Prologue {
 }
 
 impl Prologue {
+    /// Whether a node with this many inputs and outputs fits the prologue: `skip`, `gamma` and
+    /// `sum` belong to "skip_rms_norm" alone, so a graph that gives them without it (whose
+    /// products would silently ignore the norm) is refused when it loads.
+    fn check_arity(self, inputs: usize, outputs: usize) -> Result<(), String> {
+        match self {
+            Prologue::None if inputs > 3 || outputs > 1 => Err(format!(
+                "the node has {inputs} inputs and {outputs} outputs: inputs 3 `skip` and 4 \
+                 `gamma` and output 1 `sum` are the \"skip_rms_norm\" prologue's, and the node \
+                 has no `prologue` attribute"
+            )),
+            Prologue::SkipRmsNorm { .. } if inputs < 5 => Err(format!(
+                "the \"skip_rms_norm\" prologue needs inputs 3 `skip` and 4 `gamma`; the node has \
+                 {inputs} inputs"
+            )),
+            _ => Ok(()),
+        }
+    }
+
     fn parse(
         format: Format,
         value: Option<&str>,
