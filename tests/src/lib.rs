@@ -78,6 +78,41 @@ pub fn f32_bits(t: &aeronav_core::tensor::Tensor) -> (Vec<usize>, Vec<u32>) {
     (t.shape.clone(), data.iter().map(|v| v.to_bits()).collect())
 }
 
+/// Runs up to `limit` decisions of `nav` on synthetic images (`view_at`: a view of
+/// `view_side`² pixels and a landmark map of `map_side`²), flying to each MOVE target and
+/// answering each question "go north"; returns the decisions.
+pub fn fly(
+    nav: &std::sync::Arc<aeronav_core::navigator::Navigator>,
+    limit: usize,
+    view_side: usize,
+    map_side: usize,
+) -> Vec<aeronav_core::navigator::Decision> {
+    use aeronav_core::image::ImageView;
+    use aeronav_core::navigator::{Action, Observation, Pose};
+    let mut pose = Pose::new(500.0, 500.0, 50.0, 0.0);
+    let mut ep = nav
+        .begin("fly to the red roof past the pond", pose)
+        .unwrap();
+    let mut out = Vec::new();
+    for _ in 0..limit {
+        let pixels = view_at(&pose, view_side);
+        let map = view_at(&Pose::new(pose.y, pose.x, 0.0, 0.0), map_side);
+        let obs = Observation {
+            view: ImageView::packed(view_side, view_side, &pixels).unwrap(),
+            pose,
+            landmark_map: Some(ImageView::packed(map_side, map_side, &map).unwrap()),
+        };
+        let d = ep.step(&obs).unwrap();
+        out.push(d.clone());
+        match d.action {
+            Action::Move { target } => pose = target,
+            Action::Stop { .. } => break,
+            Action::Ask { .. } => ep.answer("go north").unwrap(),
+        }
+    }
+    out
+}
+
 /// A synthetic camera view that depends on the pose, so that moving changes what the drone sees.
 pub fn view_at(pose: &aeronav_core::navigator::Pose, size: usize) -> Vec<u8> {
     let mut v = Vec::with_capacity(size * size * 3);

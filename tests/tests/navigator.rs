@@ -12,30 +12,9 @@ use aeronav_core::navigator::{
 use aeronav_tests::{default_bundle, open_navigator as open, tiny_bundle, tiny_copy, view_at};
 use serde_json::json;
 
-/// Runs up to `limit` decisions, flying to each MOVE target; returns the decisions.
+/// `aeronav_tests::fly` with a 48² view and a 40² landmark map.
 fn fly(nav: &Arc<Navigator>, limit: usize) -> Vec<aeronav_core::navigator::Decision> {
-    let mut pose = Pose::new(500.0, 500.0, 50.0, 0.0);
-    let mut ep = nav
-        .begin("fly to the red roof past the pond", pose)
-        .unwrap();
-    let mut out = Vec::new();
-    for _ in 0..limit {
-        let pixels = view_at(&pose, 48);
-        let map = view_at(&Pose::new(pose.y, pose.x, 0.0, 0.0), 40);
-        let obs = Observation {
-            view: ImageView::packed(48, 48, &pixels).unwrap(),
-            pose,
-            landmark_map: Some(ImageView::packed(40, 40, &map).unwrap()),
-        };
-        let d = ep.step(&obs).unwrap();
-        out.push(d.clone());
-        match d.action {
-            Action::Move { target } => pose = target,
-            Action::Stop { .. } => break,
-            Action::Ask { .. } => ep.answer("go north").unwrap(),
-        }
-    }
-    out
+    aeronav_tests::fly(nav, limit, 48, 40)
 }
 
 #[test]

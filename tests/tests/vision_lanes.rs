@@ -10,9 +10,7 @@ use std::sync::Arc;
 use aeronav_core::bundle::{Bundle, LoadOptions};
 use aeronav_core::encoders::VisionEncoder;
 use aeronav_core::image::ImageView;
-use aeronav_core::navigator::{
-    Action, Navigator, NavigatorOptions, Observation, PipelineKind, Pose,
-};
+use aeronav_core::navigator::{Navigator, NavigatorOptions, PipelineKind, Pose};
 use aeronav_tests::{default_bundle, f32_bits, open_error, tiny_bundle, tiny_copy, view_at};
 use serde_json::json;
 
@@ -112,29 +110,13 @@ fn citynav(bundle: &Path, side_by_side: Option<bool>) -> Arc<Navigator> {
     Arc::new(Navigator::open(bundle, options).unwrap())
 }
 
-/// Actions and tokens of up to `limit` world steps, flying to each MOVE target.
+/// Actions and tokens of up to `limit` world steps (`aeronav_tests::fly`, a `size`² view and a
+/// map 16 pixels wider).
 fn fly(nav: &Arc<Navigator>, limit: usize, size: usize) -> Vec<String> {
-    let mut pose = Pose::new(500.0, 500.0, 50.0, 0.0);
-    let mut ep = nav
-        .begin("fly to the red roof past the pond", pose)
-        .unwrap();
-    let mut out = Vec::new();
-    for _ in 0..limit {
-        let pixels = view_at(&pose, size);
-        let map = view_at(&Pose::new(pose.y, pose.x, 0.0, 0.0), size + 16);
-        let obs = Observation {
-            view: ImageView::packed(size, size, &pixels).unwrap(),
-            pose,
-            landmark_map: Some(ImageView::packed(size + 16, size + 16, &map).unwrap()),
-        };
-        let d = ep.step(&obs).unwrap();
-        out.push(format!("{:?} {:?} {}", d.action, d.token, d.ran_model));
-        match d.action {
-            Action::Move { target } => pose = target,
-            _ => break,
-        }
-    }
-    out
+    aeronav_tests::fly(nav, limit, size, size + 16)
+        .into_iter()
+        .map(|d| format!("{:?} {:?} {}", d.action, d.token, d.ran_model))
+        .collect()
 }
 
 #[test]
