@@ -3,7 +3,9 @@
 //! bits are the same (`tests::every_fused_instruction_set_gives_the_same_bits` and
 //! `tests::q8_1_products_are_the_products_of_the_rounded_rows` hold them to it):
 //! - f32 activations (`dot_codes`): `dot_codes`' 16 lanes are one register here, where AVX2 needs
-//!   two, so a block takes half the instructions;
+//!   two, so a block takes half the instructions. Q4_1's codes become floats by a lookup in a
+//!   register of the 16 values 0 – 15 (`vpermps` reads only the low 4 bits of each index): the
+//!   same floats in one instruction where a mask and a conversion took two;
 //! - Q8_1 activations (`dot_q8`): four blocks' integer products are two `vpdpbusd`, where AVX2
 //!   takes two `vpmaddubsw`, an add and a `vpmaddwd` for two blocks; the float part after them
 //!   keeps `dot_q8`'s order (two blocks at a time in 256-bit registers).
@@ -76,7 +78,12 @@ fn each_four_rows(
     for (first, out) in columns.step_by(ROWS).zip(part.chunks_mut(ROWS)) {
         let rows = std::array::from_fn(|r| w.row((first + r).min(last)));
         let y = dot(rows);
-        out.copy_from_slice(&y[..out.len()]);
+        // A slice copy of a length known only at run time is a call into the C library, which
+        // the products' four floats do not need.
+        match <&mut [f32; ROWS]>::try_from(&mut *out) {
+            Ok(four) => *four = y,
+            Err(_) => out.copy_from_slice(&y[..out.len()]),
+        }
     }
 }
 
@@ -90,7 +97,11 @@ unsafe fn dot_rows<const Q8: bool>(rows: [Row; ROWS], x: &[f32], sums: &[f32]) -
     debug_assert!(rows
         .iter()
         .all(|(c, s)| c.len() == blocks * bytes && s.len() == blocks * scales));
-    let nibble = _mm512_set1_epi32(0x0f);
+    // Entry q holds q as a float: `vpermps` picks an entry by the low 4 bits of an index, so a
+    // byte's low nibble needs no mask.
+    let values = _mm512_setr_ps(
+        0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0, 10.0, 11.0, 12.0, 13.0, 14.0, 15.0,
+    );
     let mut acc = [_mm512_setzero_ps(); ROWS];
     let mut offset = [0.0f32; ROWS];
     for b in 0..blocks {
@@ -121,8 +132,8 @@ unsafe fn dot_rows<const Q8: bool>(rows: [Row; ROWS], x: &[f32], sums: &[f32]) -
                 // Byte j holds code j in its low nibble and code j + 16 in its high one.
                 let bytes = _mm512_cvtepu8_epi32(load!(0));
                 (
-                    _mm512_cvtepi32_ps(_mm512_and_si512(bytes, nibble)),
-                    _mm512_cvtepi32_ps(_mm512_srli_epi32::<4>(bytes)),
+                    _mm512_permutexvar_ps(bytes, values),
+                    _mm512_permutexvar_ps(_mm512_srli_epi32::<4>(bytes), values),
                 )
             };
             let t = _mm512_fmadd_ps(hi, x_hi, _mm512_mul_ps(lo, x_lo));
