@@ -80,19 +80,32 @@ pub fn f32_bits(t: &aeronav_core::tensor::Tensor) -> (Vec<usize>, Vec<u32>) {
 
 /// Runs up to `limit` decisions of `nav` on synthetic images (`view_at`: a view of
 /// `view_side`² pixels and a landmark map of `map_side`²), flying to each MOVE target and
-/// answering each question "go north"; returns the decisions.
+/// answering each question "go north"; returns the decisions. The episode starts at (500, 500),
+/// 50 m up, with "fly to the red roof past the pond" (`fly_from` takes others).
 pub fn fly(
     nav: &std::sync::Arc<aeronav_core::navigator::Navigator>,
     limit: usize,
     view_side: usize,
     map_side: usize,
 ) -> Vec<aeronav_core::navigator::Decision> {
+    let start = aeronav_core::navigator::Pose::new(500.0, 500.0, 50.0, 0.0);
+    let instruction = "fly to the red roof past the pond";
+    fly_from(nav, instruction, start, limit, view_side, map_side)
+}
+
+/// `fly` from the pose `start` with `instruction`.
+pub fn fly_from(
+    nav: &std::sync::Arc<aeronav_core::navigator::Navigator>,
+    instruction: &str,
+    start: aeronav_core::navigator::Pose,
+    limit: usize,
+    view_side: usize,
+    map_side: usize,
+) -> Vec<aeronav_core::navigator::Decision> {
     use aeronav_core::image::ImageView;
     use aeronav_core::navigator::{Action, Observation, Pose};
-    let mut pose = Pose::new(500.0, 500.0, 50.0, 0.0);
-    let mut ep = nav
-        .begin("fly to the red roof past the pond", pose)
-        .unwrap();
+    let mut pose = start;
+    let mut ep = nav.begin(instruction, pose).unwrap();
     let mut out = Vec::new();
     for _ in 0..limit {
         let pixels = view_at(&pose, view_side);

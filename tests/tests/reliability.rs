@@ -29,22 +29,12 @@ fn observation<'a>(pose: Pose, view: &'a [u8], map: &'a [u8]) -> Observation<'a>
 /// Flies one episode of at most `limit` decisions, each MOVE executed; the decisions without their
 /// timings (the only part that may differ between runs).
 fn fly(nav: &Arc<Navigator>, script: &Script, limit: usize) -> Vec<Decision> {
-    let mut pose = script.start;
-    let mut ep = nav.begin(&script.instruction, pose).unwrap();
-    let mut out = Vec::new();
-    for _ in 0..limit {
-        let view = view_at(&pose, 48);
-        let map = view_at(&Pose::new(pose.y, pose.x, 0.0, 0.0), 40);
-        let mut d = ep.step(&observation(pose, &view, &map)).unwrap();
+    let mut decisions =
+        aeronav_tests::fly_from(nav, &script.instruction, script.start, limit, 48, 40);
+    for d in &mut decisions {
         d.timings = Timings::default();
-        out.push(d.clone());
-        match d.action {
-            Action::Move { target } => pose = target,
-            Action::Stop { .. } => break,
-            Action::Ask { .. } => ep.answer("go north").unwrap(),
-        }
     }
-    out
+    decisions
 }
 
 #[derive(Clone)]
